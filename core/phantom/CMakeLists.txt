@@ -1,0 +1,3 @@
+angiomesh_module(phantom
+  SOURCES phantom.cpp
+  DEPS angiomesh::util)

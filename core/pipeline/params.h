@@ -1,0 +1,54 @@
+#pragma once
+// The one parameter set of the pipeline (DESIGN §1 Parameters). The same names are used by the
+// CLI's `--set key=value`, JSON config files and the proto's `parameters` map.
+#include <nlohmann/json_fwd.hpp>
+#include <Eigen/Core>
+#include <optional>
+#include <string>
+#include <vector>
+
+namespace angiomesh::pipeline {
+
+// A seed for the level set: either a voxel index or a physical point (mm, the volume's LPS frame).
+struct Seed {
+  enum class Kind { kVoxel, kPhysical };
+  Kind kind = Kind::kVoxel;
+  Eigen::Vector3d value = Eigen::Vector3d::Zero();  // (i,j,k) for kVoxel, (x,y,z) mm for kPhysical
+};
+
+enum class JunctionMesher { kMiq, kTriangles };
+enum class JunctionFallback { kFail, kTriangles };
+
+struct Params {
+  std::vector<Seed> seeds;                 // empty: automatic seed (levelset/seeds.h)
+  std::optional<double> level;             // arrival time t of the isosurface; nullopt = auto
+  double cost_min = 1e-3;                  // lower clamp of the fast-marching cost, > 0
+  std::optional<double> target_edge_length;  // mm; nullopt = auto from the voxel spacing
+  int smoothing_iterations = 3;            // conditioning smoothing passes, 0..100
+  double prune_factor = 2.0;               // skeleton branches shorter than factor*radius are pruned
+  double junction_radius_factor = 1.5;     // Algorithm 1 growth radius factor, 0.5..5
+  JunctionMesher junction_mesher = JunctionMesher::kTriangles;
+  JunctionFallback junction_fallback = JunctionFallback::kFail;
+  double anisotropy = 3.0;                 // tube anisotropy s, 1..10
+  bool rotation_optimisation = true;       // tube ring rotation (paper §2.3)
+  int threads = 0;                         // 0 = all hardware threads, else 1..256
+  double window_low = -1;                  // explicit intensity window (raw units); both < 0: auto
+  double window_high = -1;
+  double percentile_low = 0.5;             // robust window percentiles when no explicit window
+  double percentile_high = 99.5;
+  int64_t max_voxels = int64_t{1} << 30;   // refuse volumes larger than this
+};
+
+// Sets one parameter from text, e.g. apply(p, "anisotropy", "3"). Throws InvalidInput naming the
+// key and its valid range for unknown keys and out-of-range or malformed values.
+void apply(Params& params, const std::string& key, const std::string& value);
+// Applies every member of a JSON object (numbers, strings or, for "seeds", an array of
+// {"voxel":[i,j,k]} / {"mm":[x,y,z]} objects). Throws InvalidInput as apply().
+void apply_json(Params& params, const nlohmann::json& object);
+// Parses "i,j,k" (or "x,y,z") into a seed of the given kind. Throws InvalidInput.
+Seed parse_seed(const std::string& text, Seed::Kind kind);
+nlohmann::json to_json(const Params& params);
+// Every key apply() accepts, with its default and range, for `--help` and docs.
+std::vector<std::pair<std::string, std::string>> describe_params();
+
+}  // namespace angiomesh::pipeline
