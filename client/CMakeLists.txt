@@ -1,4 +1,4 @@
-set(ANGIOMESH_CLIENT_SOURCES main.cpp)
+set(ANGIOMESH_CLIENT_SOURCES main.cpp progress_display.cpp)
 foreach(f volume_commands.cpp phantom_command.cpp mesh_commands.cpp run_command.cpp)
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${f})
     list(APPEND ANGIOMESH_CLIENT_SOURCES ${f})

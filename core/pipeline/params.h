@@ -32,8 +32,8 @@ struct Params {
   double anisotropy = 3.0;                 // tube anisotropy s, 1..10
   bool rotation_optimisation = true;       // tube ring rotation (paper §2.3)
   int threads = 0;                         // 0 = all hardware threads, else 1..256
-  double window_low = -1;                  // explicit intensity window (raw units); both < 0: auto
-  double window_high = -1;
+  std::optional<double> window_low;        // explicit intensity window (raw units); both or neither
+  std::optional<double> window_high;       // > window_low; unset: robust percentile window
   double percentile_low = 0.5;             // robust window percentiles when no explicit window
   double percentile_high = 99.5;
   int64_t max_voxels = int64_t{1} << 30;   // refuse volumes larger than this
@@ -42,6 +42,9 @@ struct Params {
 // Sets one parameter from text, e.g. apply(p, "anisotropy", "3"). Throws InvalidInput naming the
 // key and its valid range for unknown keys and out-of-range or malformed values.
 void apply(Params& params, const std::string& key, const std::string& value);
+// Checks relations between parameters (window given together and ordered, percentiles ordered).
+// Throws InvalidInput. run() calls it.
+void validate(const Params& params);
 // Applies every member of a JSON object (numbers, strings or, for "seeds", an array of
 // {"voxel":[i,j,k]} / {"mm":[x,y,z]} objects). Throws InvalidInput as apply().
 void apply_json(Params& params, const nlohmann::json& object);

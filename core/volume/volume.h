@@ -5,6 +5,7 @@
 // point  p = origin + direction * diag(spacing) * (i,j,k)^T  in millimetres. Intensities are stored
 // as float, i fastest: data[i + dims[0] * (j + dims[1] * k)].
 #include <Eigen/Core>
+#include <Eigen/LU>
 #include <array>
 #include <cstdint>
 #include <vector>

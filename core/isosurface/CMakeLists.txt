@@ -1,0 +1,3 @@
+angiomesh_module(isosurface
+  SOURCES isosurface.cpp
+  DEPS angiomesh::levelset angiomesh::mesh)

@@ -1,0 +1,3 @@
+angiomesh_module(levelset
+  SOURCES levelset.cpp
+  DEPS angiomesh::util)

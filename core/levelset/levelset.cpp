@@ -1,0 +1,441 @@
+#include "angiomesh/levelset/levelset.h"
+
+#include "angiomesh/util/error.h"
+
+#include <spdlog/spdlog.h>
+#include <algorithm>
+#include <array>
+#include <bit>
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <numeric>
+#include <queue>
+#include <sstream>
+
+namespace angiomesh::levelset {
+namespace {
+
+constexpr const char* kStage = "levelset";
+constexpr int kLink = 14;
+constexpr float kInf = std::numeric_limits<float>::infinity();
+
+// Link of a vertex in the Freudenthal triangulation: 14 neighbours; two of them are joined by a
+// link edge when their difference is itself a neighbour offset (the triangulation is a flag
+// complex, so this is exactly the 1-skeleton of the link, a triangulated 2-sphere).
+struct LinkTables {
+  std::array<Eigen::Vector3i, kLink> offsets;
+  std::array<uint16_t, kLink> adjacency{};           // bit b set in adjacency[a]: a ~ b
+  std::vector<uint8_t> inside_components;            // per 14-bit mask
+  std::vector<uint8_t> outside_components;
+  std::vector<std::array<uint8_t, kLink>> component; // per mask: component id of each inside bit
+
+  LinkTables() {
+    int n = 0;
+    for (int s : {1, -1})
+      for (const auto& d : {Eigen::Vector3i(1, 0, 0), Eigen::Vector3i(0, 1, 0),
+                            Eigen::Vector3i(0, 0, 1), Eigen::Vector3i(1, 1, 0),
+                            Eigen::Vector3i(1, 0, 1), Eigen::Vector3i(0, 1, 1),
+                            Eigen::Vector3i(1, 1, 1)})
+        offsets[n++] = s * d;
+    for (int a = 0; a < kLink; ++a)
+      for (int b = 0; b < kLink; ++b)
+        for (int c = 0; c < kLink; ++c)
+          if (a != b && offsets[b] - offsets[a] == offsets[c]) adjacency[a] |= uint16_t(1u << b);
+    const int masks = 1 << kLink;
+    inside_components.resize(masks);
+    outside_components.resize(masks);
+    component.resize(masks);
+    for (int m = 0; m < masks; ++m) {
+      std::array<uint8_t, kLink> comp{};
+      inside_components[m] = count_components(uint16_t(m), &comp);
+      outside_components[m] = count_components(uint16_t(~m & (masks - 1)), nullptr);
+      component[m] = comp;
+    }
+  }
+
+  uint8_t count_components(uint16_t set, std::array<uint8_t, kLink>* comp) const {
+    uint16_t unseen = set;
+    uint8_t count = 0;
+    while (unseen) {
+      uint16_t frontier = uint16_t(unseen & -unseen);
+      uint16_t reached = 0;
+      while (frontier) {
+        reached |= frontier;
+        uint16_t next = 0;
+        for (int b = 0; b < kLink; ++b)
+          if (frontier & (1u << b)) next |= adjacency[b];
+        frontier = uint16_t(next & set & ~reached);
+      }
+      if (comp)
+        for (int b = 0; b < kLink; ++b)
+          if (reached & (1u << b)) (*comp)[b] = count;
+      unseen = uint16_t(unseen & ~reached);
+      ++count;
+    }
+    return count;
+  }
+};
+
+const LinkTables& link_tables() {
+  static const LinkTables tables;
+  return tables;
+}
+
+struct HeapEntry {
+  float eta;
+  int64_t index;
+  bool operator>(const HeapEntry& o) const {
+    return eta > o.eta || (eta == o.eta && index > o.index);
+  }
+};
+
+class UnionFind {
+ public:
+  int add() {
+    parent_.push_back(static_cast<int>(parent_.size()));
+    return parent_.back();
+  }
+  int find(int a) {
+    while (parent_[a] != a) a = parent_[a] = parent_[parent_[a]];
+    return a;
+  }
+  void unite(int a, int b) { parent_[find(a)] = find(b); }
+
+ private:
+  std::vector<int> parent_;
+};
+
+// The march of paper §2.1 on the Freudenthal triangulation; see levelset.h.
+class Marcher {
+ public:
+  Marcher(const Volume& volume, const Options& options, const StageContext& context)
+      : v_(volume), o_(options), ctx_(context), tables_(link_tables()) {
+    const auto& d = v_.dims;
+    for (int n = 0; n < kLink; ++n) {
+      const auto& off = tables_.offsets[n];
+      step_[n] = off.x() + d[0] * (off.y() + d[1] * int64_t(off.z()));
+      const Eigen::Vector3d delta = off.cast<double>().cwiseProduct(v_.spacing);
+      length_[n] = delta.norm();
+      unit_[n] = delta / length_[n];
+    }
+    mean_spacing_ = v_.spacing.mean();
+    const size_t count = static_cast<size_t>(v_.voxel_count());
+    eta_.assign(count, kInf);
+    state_.assign(count, uint8_t(VoxelState::kFree));
+    label_.assign(count, -1);
+  }
+
+  Result run(const std::vector<Eigen::Vector3i>& seeds) {
+    const auto start = std::chrono::steady_clock::now();
+    for (const auto& s : seeds) {
+      const int64_t idx = v_.index(s.x(), s.y(), s.z());
+      if (eta_[idx] == 0) continue;
+      eta_[idx] = 0;
+      is_seed_.push_back(idx);
+      heap_.push({0.f, idx});
+    }
+    std::sort(is_seed_.begin(), is_seed_.end());
+    march();
+    Result r = finish(seeds);
+    r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    return r;
+  }
+
+ private:
+  bool on_border(int64_t idx) const {
+    const auto& d = v_.dims;
+    const int64_t i = idx % d[0], j = (idx / d[0]) % d[1], k = idx / (d[0] * d[1]);
+    return i == 0 || j == 0 || k == 0 || i == d[0] - 1 || j == d[1] - 1 || k == d[2] - 1;
+  }
+
+  double f(int64_t idx) const { return v_.data[idx]; }
+
+  // cost(x,y) of paper §2.1 for the step from x to y = x + offset n, clamped, times the length.
+  double step_cost(int64_t y, int n) const {
+    const auto& d = v_.dims;
+    const int64_t i = y % d[0], j = (y / d[0]) % d[1], k = y / (d[0] * d[1]);
+    const std::array<int64_t, 3> c{i, j, k};
+    const std::array<int64_t, 3> stride{1, d[0], d[0] * d[1]};
+    double dot = 0;
+    for (int a = 0; a < 3; ++a) {
+      const int64_t lo = c[a] > 0 ? y - stride[a] : y;
+      const int64_t hi = c[a] < d[a] - 1 ? y + stride[a] : y;
+      const double h = double((c[a] < d[a] - 1) + (c[a] > 0)) * v_.spacing[a];
+      const double gradient = h > 0 ? (f(hi) - f(lo)) / h * mean_spacing_ : 0.0;
+      dot += gradient * unit_[n][a];
+    }
+    const double one_minus = 1.0 - f(y);
+    return std::max(one_minus * one_minus + dot, o_.cost_min) * length_[n];
+  }
+
+  uint16_t conquered_mask(int64_t idx) const {
+    uint16_t mask = 0;
+    for (int n = 0; n < kLink; ++n)
+      if (state_[idx + step_[n]] == uint8_t(VoxelState::kConquered)) mask |= uint16_t(1u << n);
+    return mask;
+  }
+
+  // Decides whether conquering idx keeps every component of the object contractible. Returns the
+  // label to give it, or -1 when it must be blocked. Joins labels when distinct fronts merge.
+  int admit(int64_t idx) {
+    const uint16_t mask = conquered_mask(idx);
+    if (mask == 0) {
+      if (std::binary_search(is_seed_.begin(), is_seed_.end(), idx)) return uf_.add();
+      return -1;
+    }
+    if (tables_.outside_components[mask] != 1) return -1;
+    const int pieces = tables_.inside_components[mask];
+    if (pieces == 1) return label_[idx + step_[std::countr_zero(mask)]];
+    // Several local pieces: allowed only if each belongs to a different front (seed component).
+    std::array<int, kLink> root_of_piece;
+    root_of_piece.fill(-1);
+    const auto& comp = tables_.component[mask];
+    for (int n = 0; n < kLink; ++n) {
+      if (!(mask & (1u << n))) continue;
+      const int root = uf_.find(label_[idx + step_[n]]);
+      if (root_of_piece[comp[n]] == -1) root_of_piece[comp[n]] = root;
+      else if (root_of_piece[comp[n]] != root) return -1;  // cannot happen: a piece is connected
+    }
+    for (int a = 0; a < pieces; ++a)
+      for (int b = a + 1; b < pieces; ++b)
+        if (root_of_piece[a] == root_of_piece[b]) return -1;  // a handle
+    for (int a = 1; a < pieces; ++a) uf_.unite(root_of_piece[a], root_of_piece[0]);
+    ++merges_;
+    return uf_.find(root_of_piece[0]);
+  }
+
+  void conquer(int64_t idx, float eta, int label) {
+    state_[idx] = uint8_t(VoxelState::kConquered);
+    label_[idx] = label;
+    sequence_.push_back(idx);
+    bright_count_ += f(idx) >= o_.iso_intensity;
+    for (int n = 0; n < kLink; ++n) {
+      const int64_t y = idx + step_[n];
+      const uint8_t s = state_[y];
+      if (s == uint8_t(VoxelState::kConquered)) continue;
+      const float candidate = static_cast<float>(eta + step_cost(y, n));
+      if (candidate < eta_[y]) eta_[y] = candidate;
+      if (s == uint8_t(VoxelState::kBlocked) || candidate <= eta_[y]) {
+        state_[y] = uint8_t(VoxelState::kFront);
+        heap_.push({eta_[y], y});
+      }
+    }
+  }
+
+  void march() {
+    const int64_t total = v_.voxel_count();
+    const auto cap = static_cast<int64_t>(o_.max_conquered_fraction * double(total));
+    int64_t best_score = 0;
+    int64_t best_bright = 0;
+    size_t best_count = 0;
+    while (!heap_.empty()) {
+      const HeapEntry top = heap_.top();
+      heap_.pop();
+      ++popped_;
+      if ((popped_ & 0xFFFF) == 0) {
+        ctx_.cancel.throw_if_cancelled(kStage);
+        const double fraction =
+            o_.level ? std::min(1.0, double(top.eta) / *o_.level)
+                     : std::min(1.0, double(sequence_.size()) / std::max<double>(1, cap));
+        ctx_.progress(fraction, "fast marching");
+      }
+      if (state_[top.index] == uint8_t(VoxelState::kConquered) || top.eta > eta_[top.index])
+        continue;
+      if (o_.level && top.eta > *o_.level) break;
+      if (on_border(top.index)) continue;  // the object never touches the volume border
+      const int label = admit(top.index);
+      if (label < 0) {
+        state_[top.index] = uint8_t(VoxelState::kBlocked);
+        continue;
+      }
+      conquer(top.index, top.eta, label);
+      if (o_.level) continue;
+      // Growth curve (see levelset.h): score = dark conquered − bright conquered.
+      const auto count = static_cast<int64_t>(sequence_.size());
+      const int64_t score = (count - bright_count_) - bright_count_;
+      if (score < best_score || best_count == 0) {
+        best_score = score;
+        best_count = sequence_.size();
+        best_bright = bright_count_;
+      }
+      // Past the minimum by half the vessel volume found so far: the front is in background.
+      const int64_t rise = std::max<int64_t>(2000, best_bright / 2);
+      if (score - best_score > rise || count >= cap) break;
+    }
+    keep_ = o_.level ? sequence_.size() : best_count;
+  }
+
+  Result finish(const std::vector<Eigen::Vector3i>& seeds) {
+    Result r;
+    r.seeds = seeds;
+    r.level_automatic = !o_.level.has_value();
+    r.popped = popped_;
+    r.merges = merges_;
+    if (keep_ == 0) throw InvalidInput(kStage, "no vessel found: the front never left the seeds");
+    r.level = o_.level ? *o_.level : double(eta_[sequence_[keep_ - 1]]);
+    // Components among the kept voxels: keep the largest (the main tree), report the others.
+    std::vector<int64_t> size_by_root;
+    std::vector<int> roots;
+    for (size_t s = 0; s < keep_; ++s) {
+      const int root = uf_.find(label_[sequence_[s]]);
+      if (root >= int(size_by_root.size())) size_by_root.resize(root + 1, 0);
+      if (size_by_root[root]++ == 0) roots.push_back(root);
+    }
+    int main_root = roots.front();
+    for (int root : roots)
+      if (size_by_root[root] > size_by_root[main_root]) main_root = root;
+    r.components = static_cast<int64_t>(roots.size());
+    if (roots.size() > 1)
+      spdlog::warn("levelset: {} separate fronts; keeping the largest ({} voxels)", roots.size(),
+                   size_by_root[main_root]);
+    r.inside.assign(eta_.size(), 0);
+    for (size_t s = 0; s < keep_; ++s)
+      if (uf_.find(label_[sequence_[s]]) == main_root) {
+        r.inside[sequence_[s]] = 1;
+        ++r.conquered;
+      }
+    for (size_t idx = 0; idx < eta_.size(); ++idx) {
+      if (r.inside[idx] || !(eta_[idx] <= r.level)) continue;
+      int64_t edges = 0;
+      for (int n = 0; n < kLink; ++n) {
+        const int64_t y = int64_t(idx) + step_[n];
+        if (y >= 0 && y < int64_t(eta_.size()) && r.inside[y]) ++edges;
+      }
+      if (edges > 0) {
+        ++r.blocked;
+        r.cut_edges += edges;
+      }
+    }
+    r.arrival = std::move(eta_);
+    return r;
+  }
+
+  const Volume& v_;
+  const Options& o_;
+  const StageContext& ctx_;
+  const LinkTables& tables_;
+  std::array<int64_t, kLink> step_{};
+  std::array<double, kLink> length_{};
+  std::array<Eigen::Vector3d, kLink> unit_{};
+  double mean_spacing_ = 1;
+  std::vector<float> eta_;
+  std::vector<uint8_t> state_;
+  std::vector<int32_t> label_;
+  std::vector<int64_t> sequence_;  // conquered voxels in conquest order
+  std::vector<int64_t> is_seed_;
+  std::priority_queue<HeapEntry, std::vector<HeapEntry>, std::greater<>> heap_;
+  UnionFind uf_;
+  int64_t bright_count_ = 0;
+  int64_t popped_ = 0;
+  int64_t merges_ = 0;
+  size_t keep_ = 0;
+};
+
+}  // namespace
+
+const std::vector<Eigen::Vector3i>& neighbour_offsets() {
+  static const std::vector<Eigen::Vector3i> offsets(link_tables().offsets.begin(),
+                                                    link_tables().offsets.end());
+  return offsets;
+}
+
+std::vector<Eigen::Vector3i> validate_seeds(const Volume& v,
+                                            const std::vector<Eigen::Vector3d>& voxel_coordinates,
+                                            const Options& options) {
+  std::vector<Eigen::Vector3i> seeds;
+  for (const auto& c : voxel_coordinates) {
+    const Eigen::Vector3i s = c.array().round().cast<int>();
+    std::ostringstream name;
+    name << "seed (" << s.x() << "," << s.y() << "," << s.z() << ")";
+    if (!c.allFinite() || !v.contains(s.x(), s.y(), s.z()))
+      throw InvalidInput(kStage, name.str() + " lies outside the volume of " +
+                                     std::to_string(v.dims[0]) + "x" + std::to_string(v.dims[1]) +
+                                     "x" + std::to_string(v.dims[2]) + " voxels");
+    if (s.x() == 0 || s.y() == 0 || s.z() == 0 || s.x() == v.dims[0] - 1 ||
+        s.y() == v.dims[1] - 1 || s.z() == v.dims[2] - 1)
+      throw InvalidInput(kStage, name.str() + " lies on the volume border");
+    const double f = v.at(s.x(), s.y(), s.z());
+    if (f < options.seed_min_intensity) {
+      std::ostringstream os;
+      os << name.str() << " lies in background (normalised intensity " << f << " < "
+         << options.seed_min_intensity << ")";
+      throw InvalidInput(kStage, os.str());
+    }
+    seeds.push_back(s);
+  }
+  return seeds;
+}
+
+Eigen::Vector3i automatic_seed(const Volume& v, const Options& options) {
+  const auto& d = v.dims;
+  const int64_t count = v.voxel_count();
+  std::vector<int32_t> component(static_cast<size_t>(count), -1);
+  std::vector<int64_t> stack;
+  int32_t best = -1;
+  int64_t best_size = 0;
+  int32_t next = 0;
+  const std::array<int64_t, 3> stride{1, d[0], d[0] * d[1]};
+  for (int64_t start = 0; start < count; ++start) {
+    if (component[start] >= 0 || v.data[start] < options.iso_intensity) continue;
+    int64_t size = 0;
+    component[start] = next;
+    stack.push_back(start);
+    while (!stack.empty()) {
+      const int64_t idx = stack.back();
+      stack.pop_back();
+      ++size;
+      const std::array<int64_t, 3> c{idx % d[0], (idx / d[0]) % d[1], idx / (d[0] * d[1])};
+      for (int a = 0; a < 3; ++a)
+        for (int s : {-1, 1}) {
+          if (c[a] + s < 1 || c[a] + s > d[a] - 2) continue;
+          const int64_t y = idx + s * stride[a];
+          if (component[y] < 0 && v.data[y] >= options.iso_intensity) {
+            component[y] = next;
+            stack.push_back(y);
+          }
+        }
+    }
+    if (size > best_size) {
+      best_size = size;
+      best = next;
+    }
+    ++next;
+  }
+  if (best < 0)
+    throw InvalidInput(kStage, "no vessel found: no voxel reaches the normalised intensity " +
+                                   std::to_string(options.iso_intensity));
+  double best_sum = -1;
+  Eigen::Vector3i seed(-1, -1, -1);
+  for (int64_t k = 1; k < d[2] - 1; ++k)
+    for (int64_t j = 1; j < d[1] - 1; ++j)
+      for (int64_t i = 1; i < d[0] - 1; ++i) {
+        if (component[v.index(i, j, k)] != best) continue;
+        double sum = 0;
+        for (int dk = -1; dk <= 1; ++dk)
+          for (int dj = -1; dj <= 1; ++dj)
+            for (int di = -1; di <= 1; ++di) sum += v.at(i + di, j + dj, k + dk);
+        if (sum > best_sum) {
+          best_sum = sum;
+          seed = Eigen::Vector3i(int(i), int(j), int(k));
+        }
+      }
+  if (seed.x() < 0) throw InvalidInput(kStage, "no vessel found away from the volume border");
+  return seed;
+}
+
+Result run(const Volume& normalized, const std::vector<Eigen::Vector3i>& seeds,
+           const Options& options, const StageContext& context) {
+  if (normalized.empty()) throw InvalidInput(kStage, "empty volume");
+  if (seeds.empty()) throw InvalidInput(kStage, "no seed given");
+  if (!(options.cut_fraction > 0.5 && options.cut_fraction < 1))
+    throw InvalidInput(kStage, "cut_fraction must be in (0.5, 1)");
+  if (!(options.cost_min > 0)) throw InvalidInput(kStage, "cost_min must be > 0");
+  if (options.level && !(*options.level > 0)) throw InvalidInput(kStage, "level must be > 0");
+  for (int a = 0; a < 3; ++a)
+    if (normalized.dims[a] < 3) throw InvalidInput(kStage, "volume is thinner than 3 voxels");
+  Marcher marcher(normalized, options, context);
+  return marcher.run(seeds);
+}
+
+}  // namespace angiomesh::levelset

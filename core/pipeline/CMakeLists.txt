@@ -1,0 +1,3 @@
+angiomesh_module(pipeline
+  SOURCES params.cpp pipeline.cpp
+  DEPS angiomesh::volume angiomesh::levelset angiomesh::isosurface angiomesh::mesh)

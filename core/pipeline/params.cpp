@@ -1,0 +1,251 @@
+#include "angiomesh/pipeline/params.h"
+
+#include "angiomesh/util/error.h"
+
+#include <nlohmann/json.hpp>
+#include <charconv>
+#include <cmath>
+#include <functional>
+#include <map>
+#include <sstream>
+
+namespace angiomesh::pipeline {
+namespace {
+
+constexpr const char* kStage = "params";
+
+double parse_double(const std::string& key, const std::string& text, double lo, double hi) {
+  double v = 0;
+  const char* end = text.data() + text.size();
+  auto [ptr, ec] = std::from_chars(text.data(), end, v);
+  if (ec != std::errc() || ptr != end || !std::isfinite(v))
+    throw InvalidInput(kStage, key + ": '" + text + "' is not a number");
+  if (v < lo || v > hi) {
+    std::ostringstream os;
+    os << key << ": " << text << " is out of range [" << lo << ", " << hi << "]";
+    throw InvalidInput(kStage, os.str());
+  }
+  return v;
+}
+
+int64_t parse_int(const std::string& key, const std::string& text, int64_t lo, int64_t hi) {
+  int64_t v = 0;
+  const char* end = text.data() + text.size();
+  auto [ptr, ec] = std::from_chars(text.data(), end, v);
+  if (ec != std::errc() || ptr != end)
+    throw InvalidInput(kStage, key + ": '" + text + "' is not an integer");
+  if (v < lo || v > hi)
+    throw InvalidInput(kStage, key + ": " + text + " is out of range [" + std::to_string(lo) +
+                                   ", " + std::to_string(hi) + "]");
+  return v;
+}
+
+bool parse_bool(const std::string& key, const std::string& text) {
+  if (text == "on" || text == "true" || text == "1") return true;
+  if (text == "off" || text == "false" || text == "0") return false;
+  throw InvalidInput(kStage, key + ": '" + text + "' is not one of on|off|true|false|1|0");
+}
+
+struct Spec {
+  std::string default_and_range;
+  std::function<void(Params&, const std::string&, const std::string&)> set;
+};
+
+const std::map<std::string, Spec>& specs() {
+  static const std::map<std::string, Spec> table = {
+      {"level",
+       {"auto | arrival time > 0 (auto: from the growth curve, levelset/levelset.h)",
+        [](Params& p, const std::string& k, const std::string& v) {
+          if (v == "auto") p.level.reset();
+          else p.level = parse_double(k, v, 1e-9, 1e9);
+        }}},
+      {"cost_min",
+       {"1e-3, (0, 1]: lower clamp of the fast-marching cost",
+        [](Params& p, const std::string& k, const std::string& v) {
+          p.cost_min = parse_double(k, v, 1e-9, 1.0);
+        }}},
+      {"target_edge_length",
+       {"auto | mm in [0.01, 100] (auto: 1.5 x the smallest voxel spacing)",
+        [](Params& p, const std::string& k, const std::string& v) {
+          if (v == "auto") p.target_edge_length.reset();
+          else p.target_edge_length = parse_double(k, v, 0.01, 100);
+        }}},
+      {"smoothing_iterations",
+       {"3, [0, 100]", [](Params& p, const std::string& k, const std::string& v) {
+          p.smoothing_iterations = static_cast<int>(parse_int(k, v, 0, 100));
+        }}},
+      {"prune_factor",
+       {"2, [0, 20]: skeleton branches shorter than factor x radius are pruned",
+        [](Params& p, const std::string& k, const std::string& v) {
+          p.prune_factor = parse_double(k, v, 0, 20);
+        }}},
+      {"junction_radius_factor",
+       {"1.5, [0.5, 5]: Algorithm 1 growth radius factor",
+        [](Params& p, const std::string& k, const std::string& v) {
+          p.junction_radius_factor = parse_double(k, v, 0.5, 5);
+        }}},
+      {"junction_mesher",
+       {"triangles | miq", [](Params& p, const std::string& k, const std::string& v) {
+          if (v == "miq") p.junction_mesher = JunctionMesher::kMiq;
+          else if (v == "triangles") p.junction_mesher = JunctionMesher::kTriangles;
+          else throw InvalidInput(kStage, k + ": '" + v + "' is not one of miq|triangles");
+        }}},
+      {"junction_fallback",
+       {"fail | triangles", [](Params& p, const std::string& k, const std::string& v) {
+          if (v == "fail") p.junction_fallback = JunctionFallback::kFail;
+          else if (v == "triangles") p.junction_fallback = JunctionFallback::kTriangles;
+          else throw InvalidInput(kStage, k + ": '" + v + "' is not one of fail|triangles");
+        }}},
+      {"anisotropy",
+       {"3, [1, 10]: tube anisotropy s", [](Params& p, const std::string& k, const std::string& v) {
+          p.anisotropy = parse_double(k, v, 1, 10);
+        }}},
+      {"rotation_optimisation",
+       {"on | off", [](Params& p, const std::string& k, const std::string& v) {
+          p.rotation_optimisation = parse_bool(k, v);
+        }}},
+      {"threads",
+       {"0 (all), [0, 256]", [](Params& p, const std::string& k, const std::string& v) {
+          p.threads = static_cast<int>(parse_int(k, v, 0, 256));
+        }}},
+      {"window_low",
+       {"explicit intensity window low (raw units); with window_high",
+        [](Params& p, const std::string& k, const std::string& v) {
+          p.window_low = parse_double(k, v, -1e12, 1e12);
+        }}},
+      {"window_high",
+       {"explicit intensity window high (raw units); > window_low",
+        [](Params& p, const std::string& k, const std::string& v) {
+          p.window_high = parse_double(k, v, -1e12, 1e12);
+        }}},
+      {"percentile_low",
+       {"0.5, [0, 50]", [](Params& p, const std::string& k, const std::string& v) {
+          p.percentile_low = parse_double(k, v, 0, 50);
+        }}},
+      {"percentile_high",
+       {"99.5, [50, 100]", [](Params& p, const std::string& k, const std::string& v) {
+          p.percentile_high = parse_double(k, v, 50, 100);
+        }}},
+      {"max_voxels",
+       {"2^30, [1, 2^34]", [](Params& p, const std::string& k, const std::string& v) {
+          p.max_voxels = parse_int(k, v, 1, int64_t{1} << 34);
+        }}},
+      {"seeds",
+       {"';'-separated i,j,k voxel seeds (or use --seed / --seed-mm)",
+        [](Params& p, const std::string&, const std::string& v) {
+          p.seeds.clear();
+          std::stringstream ss(v);
+          std::string item;
+          while (std::getline(ss, item, ';'))
+            if (!item.empty()) p.seeds.push_back(parse_seed(item, Seed::Kind::kVoxel));
+        }}},
+  };
+  return table;
+}
+
+}  // namespace
+
+void apply(Params& params, const std::string& key, const std::string& value) {
+  const auto& table = specs();
+  const auto it = table.find(key);
+  if (it == table.end()) {
+    std::string keys;
+    for (const auto& [k, spec] : table) keys += (keys.empty() ? "" : ", ") + k;
+    throw InvalidInput(kStage, "unknown parameter '" + key + "' (valid: " + keys + ")");
+  }
+  it->second.set(params, key, value);
+}
+
+void validate(const Params& params) {
+  if (params.window_low.has_value() != params.window_high.has_value())
+    throw InvalidInput(kStage, "window_low and window_high must be given together");
+  if (params.window_low && *params.window_high <= *params.window_low)
+    throw InvalidInput(kStage, "window_high must be greater than window_low");
+  if (params.percentile_high <= params.percentile_low)
+    throw InvalidInput(kStage, "percentile_high must be greater than percentile_low");
+}
+
+void apply_json(Params& params, const nlohmann::json& object) {
+  if (!object.is_object()) throw InvalidInput(kStage, "parameters must be a JSON object");
+  for (const auto& [key, value] : object.items()) {
+    if (key == "seeds") {
+      if (!value.is_array()) throw InvalidInput(kStage, "seeds: must be an array");
+      params.seeds.clear();
+      for (const auto& s : value) {
+        const bool voxel = s.contains("voxel");
+        const auto& a = voxel ? s["voxel"] : s.value("mm", nlohmann::json());
+        if (!a.is_array() || a.size() != 3 || !a[0].is_number() || !a[1].is_number() ||
+            !a[2].is_number())
+          throw InvalidInput(kStage, "seeds: each seed is {\"voxel\":[i,j,k]} or {\"mm\":[x,y,z]}");
+        params.seeds.push_back({voxel ? Seed::Kind::kVoxel : Seed::Kind::kPhysical,
+                                {a[0].get<double>(), a[1].get<double>(), a[2].get<double>()}});
+      }
+      continue;
+    }
+    std::string text;
+    if (value.is_string()) text = value.get<std::string>();
+    else if (value.is_boolean()) text = value.get<bool>() ? "on" : "off";
+    else if (value.is_number_integer()) text = std::to_string(value.get<int64_t>());
+    else if (value.is_number()) text = nlohmann::json(value.get<double>()).dump();
+    else throw InvalidInput(kStage, key + ": must be a number, string or boolean");
+    apply(params, key, text);
+  }
+}
+
+Seed parse_seed(const std::string& text, Seed::Kind kind) {
+  Seed seed{kind, {}};
+  std::stringstream ss(text);
+  std::string part;
+  int n = 0;
+  while (std::getline(ss, part, ',')) {
+    if (n == 3) break;
+    const auto start = part.find_first_not_of(' ');
+    part = start == std::string::npos ? "" : part.substr(start);
+    seed.value[n++] = parse_double("seed", part, -1e9, 1e9);
+  }
+  if (n != 3 || std::getline(ss, part, ','))
+    throw InvalidInput(kStage, "seed '" + text + "' must be three comma-separated numbers");
+  if (kind == Seed::Kind::kVoxel)
+    for (int a = 0; a < 3; ++a)
+      if (seed.value[a] != std::floor(seed.value[a]))
+        throw InvalidInput(kStage, "voxel seed '" + text + "' must be integer indices");
+  return seed;
+}
+
+nlohmann::json to_json(const Params& p) {
+  nlohmann::json seeds = nlohmann::json::array();
+  for (const auto& s : p.seeds)
+    seeds.push_back({{s.kind == Seed::Kind::kVoxel ? "voxel" : "mm",
+                      {s.value.x(), s.value.y(), s.value.z()}}});
+  nlohmann::json j = {
+      {"seeds", seeds},
+      {"level", p.level ? nlohmann::json(*p.level) : nlohmann::json("auto")},
+      {"cost_min", p.cost_min},
+      {"target_edge_length",
+       p.target_edge_length ? nlohmann::json(*p.target_edge_length) : nlohmann::json("auto")},
+      {"smoothing_iterations", p.smoothing_iterations},
+      {"prune_factor", p.prune_factor},
+      {"junction_radius_factor", p.junction_radius_factor},
+      {"junction_mesher", p.junction_mesher == JunctionMesher::kMiq ? "miq" : "triangles"},
+      {"junction_fallback", p.junction_fallback == JunctionFallback::kFail ? "fail" : "triangles"},
+      {"anisotropy", p.anisotropy},
+      {"rotation_optimisation", p.rotation_optimisation},
+      {"threads", p.threads},
+      {"percentile_low", p.percentile_low},
+      {"percentile_high", p.percentile_high},
+      {"max_voxels", p.max_voxels},
+  };
+  if (p.window_low && p.window_high) {
+    j["window_low"] = *p.window_low;
+    j["window_high"] = *p.window_high;
+  }
+  return j;
+}
+
+std::vector<std::pair<std::string, std::string>> describe_params() {
+  std::vector<std::pair<std::string, std::string>> out;
+  for (const auto& [k, spec] : specs()) out.emplace_back(k, spec.default_and_range);
+  return out;
+}
+
+}  // namespace angiomesh::pipeline

@@ -1,0 +1,230 @@
+#include "angiomesh/pipeline/pipeline.h"
+
+#include "angiomesh/isosurface/isosurface.h"
+#include "angiomesh/levelset/levelset.h"
+#include "angiomesh/mesh/report.h"
+#include "angiomesh/util/error.h"
+#include "angiomesh/volume/io.h"
+
+#include <spdlog/spdlog.h>
+#include <sys/resource.h>
+#include <algorithm>
+#include <chrono>
+
+namespace angiomesh::pipeline {
+namespace {
+
+int64_t peak_rss_bytes() {
+  rusage usage{};
+  getrusage(RUSAGE_SELF, &usage);
+  return int64_t(usage.ru_maxrss) * 1024;
+}
+
+nlohmann::json vec3(const Eigen::Vector3d& v) { return {v.x(), v.y(), v.z()}; }
+
+// Everything the stages hand to each other within one run.
+struct State {
+  const Input& input;
+  const Params& params;
+  std::shared_ptr<Volume> volume;  // normalised to [0,1]
+  levelset::Options levelset_options;
+  levelset::Result levelset;
+  std::shared_ptr<PolygonSoup> mesh;
+  nlohmann::json input_json;
+};
+
+struct Stage {
+  const char* name;
+  // Runs the stage on the state; returns its statistics and fills the artifact.
+  nlohmann::json (*run)(State&, const StageContext&, Artifact&);
+};
+
+nlohmann::json run_volume(State& s, const StageContext& ctx, Artifact& artifact) {
+  ctx.progress(0, "reading");
+  volume::ReadOptions read_options;
+  read_options.max_voxels = s.params.max_voxels;
+  volume::VolumeInfo info;
+  Volume v;
+  if (s.input.volume) {
+    if (s.input.volume->voxel_count() > s.params.max_voxels)
+      throw ResourceExhausted("volume", "volume of " + std::to_string(s.input.volume->voxel_count()) +
+                                            " voxels exceeds max_voxels");
+    v = *s.input.volume;
+    info.format = "raw";
+  } else {
+    v = volume::read(s.input.path, read_options, &info);
+  }
+  const auto [lo, hi] = std::minmax_element(v.data.begin(), v.data.end());
+  if (v.empty() || *lo == *hi)
+    throw InvalidInput("volume", "no vessel found: the volume is constant");
+  ctx.progress(0.7, "normalising");
+  volume::NormalizeOptions n;
+  n.percentile_low = s.params.percentile_low;
+  n.percentile_high = s.params.percentile_high;
+  if (s.params.window_low) {
+    n.window_low = *s.params.window_low;
+    n.window_high = *s.params.window_high;
+  }
+  const auto window = volume::normalize(v, n);
+  s.volume = std::make_shared<Volume>(std::move(v));
+  s.input_json = {{"path", s.input.path.string()},
+                  {"format", info.format},
+                  {"dims", {s.volume->dims[0], s.volume->dims[1], s.volume->dims[2]}},
+                  {"spacing", vec3(s.volume->spacing)},
+                  {"origin", vec3(s.volume->origin)}};
+  artifact.kind = Artifact::Kind::kVolume;
+  artifact.volume = s.volume;
+  return {{"dims", s.input_json["dims"]},
+          {"spacing", s.input_json["spacing"]},
+          {"format", info.format},
+          {"raw_min", double(*lo)},
+          {"raw_max", double(*hi)},
+          {"window", {window.low, window.high}}};
+}
+
+nlohmann::json run_levelset(State& s, const StageContext& ctx, Artifact& artifact) {
+  auto& o = s.levelset_options;
+  o.cost_min = s.params.cost_min;
+  o.level = s.params.level;
+  std::vector<Eigen::Vector3i> seeds;
+  std::string seed_rule = "given";
+  if (s.params.seeds.empty()) {
+    ctx.progress(0, "finding a seed");
+    seeds.push_back(levelset::automatic_seed(*s.volume, o));
+    seed_rule = "automatic";
+  } else {
+    std::vector<Eigen::Vector3d> coordinates;
+    for (const auto& seed : s.params.seeds)
+      coordinates.push_back(seed.kind == Seed::Kind::kVoxel ? seed.value
+                                                            : s.volume->to_voxel(seed.value));
+    seeds = levelset::validate_seeds(*s.volume, coordinates, o);
+  }
+  s.levelset = levelset::run(*s.volume, seeds, o, ctx);
+  const auto& r = s.levelset;
+  auto arrival = std::make_shared<Volume>();
+  arrival->dims = s.volume->dims;
+  arrival->spacing = s.volume->spacing;
+  arrival->origin = s.volume->origin;
+  arrival->direction = s.volume->direction;
+  arrival->data.resize(r.arrival.size());
+  // The artifact is η clipped to 2t (unreached voxels too), enough to re-contour any level <= 2t.
+  const float clip = static_cast<float>(2 * r.level);
+  std::transform(r.arrival.begin(), r.arrival.end(), arrival->data.begin(),
+                 [clip](float e) { return std::min(e, clip); });
+  artifact.kind = Artifact::Kind::kVolume;
+  artifact.volume = arrival;
+  nlohmann::json seed_list = nlohmann::json::array();
+  for (const auto& seed : r.seeds) seed_list.push_back({seed.x(), seed.y(), seed.z()});
+  return {{"level", r.level},          {"level_rule", r.level_automatic ? "auto" : "given"},
+          {"seeds", seed_list},        {"seed_rule", seed_rule},
+          {"conquered_voxels", r.conquered}, {"blocked_voxels", r.blocked},
+          {"cut_edges", r.cut_edges},  {"merges", r.merges},
+          {"fronts", r.components},    {"heap_pops", r.popped},
+          {"voxels_per_second", r.seconds > 0 ? double(r.popped) / r.seconds : 0.0}};
+}
+
+nlohmann::json run_isosurface(State& s, const StageContext& ctx, Artifact& artifact) {
+  isosurface::Options o;
+  o.cut_fraction = s.levelset_options.cut_fraction;
+  o.iso_intensity = s.levelset_options.iso_intensity;
+  auto r = isosurface::run(*s.volume, s.levelset, o, ctx);
+  s.mesh = std::make_shared<PolygonSoup>(std::move(r.mesh));
+  artifact.kind = Artifact::Kind::kMesh;
+  artifact.mesh = s.mesh;
+  mesh::ReportOptions report_options;
+  report_options.self_intersections = false;  // embedded by construction; checked in tests
+  const auto report = mesh::report(*s.mesh, nullptr, report_options);
+  return {{"vertices", report.vertices},
+          {"faces", report.faces},
+          {"euler_characteristic", report.euler_characteristic},
+          {"genus", report.genus ? nlohmann::json(*report.genus) : nlohmann::json()},
+          {"components", report.components},
+          {"closed", report.closed},
+          {"manifold", report.manifold},
+          {"cut_faces", r.cut_faces},
+          {"intensity_placed_vertices", r.intensity_vertices}};
+}
+
+const std::vector<Stage>& stages() {
+  static const std::vector<Stage> table = {
+      {"volume", run_volume},
+      {"levelset", run_levelset},
+      {"isosurface", run_isosurface},
+  };
+  return table;
+}
+
+bool is_surface_file(const std::filesystem::path& path) {
+  std::string ext = path.extension().string();
+  std::transform(ext.begin(), ext.end(), ext.begin(), ::tolower);
+  return ext == ".stl" || ext == ".ply" || ext == ".obj" || ext == ".off" || ext == ".vtp";
+}
+
+}  // namespace
+
+std::vector<std::string> stage_names() {
+  std::vector<std::string> names;
+  for (const auto& s : stages()) names.emplace_back(s.name);
+  return names;
+}
+
+Result run(const Input& input, const Params& params, const RunOptions& options,
+           const Callbacks& callbacks, const CancelToken& cancel) {
+  validate(params);
+  const auto names = stage_names();
+  if (!options.until.empty() && std::find(names.begin(), names.end(), options.until) == names.end()) {
+    std::string valid;
+    for (const auto& n : names) valid += (valid.empty() ? "" : ", ") + n;
+    throw InvalidInput("pipeline", "unknown stage '" + options.until + "' (stages: " + valid + ")");
+  }
+  if (!input.volume && is_surface_file(input.path))
+    throw InvalidInput("pipeline", "surface input " + input.path.string() +
+                                       " enters at stage 4 (conditioning), which this build "
+                                       "does not have yet; give a volume");
+  State state{input, params, {}, {}, {}, {}, {}};
+  Result result;
+  const int count = static_cast<int>(stages().size());
+  for (int n = 0; n < count; ++n) {
+    const Stage& stage = stages()[n];
+    cancel.throw_if_cancelled(stage.name);
+    if (callbacks.stage_started) callbacks.stage_started(stage.name, n + 1, count);
+    StageContext ctx;
+    ctx.cancel = cancel;
+    ctx.threads = params.threads;
+    if (callbacks.progress) {
+      const std::string name = stage.name;
+      ctx.progress = [&callbacks, name](double f, std::string_view m) {
+        callbacks.progress(name, f, m);
+      };
+    }
+    Artifact artifact;
+    artifact.stage = stage.name;
+    artifact.number = n + 1;
+    const auto start = std::chrono::steady_clock::now();
+    nlohmann::json stats = stage.run(state, ctx, artifact);
+    StageReport report{stage.name,
+                       std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(),
+                       peak_rss_bytes(), std::move(stats)};
+    spdlog::info("{}: {:.3f} s", stage.name, report.seconds);
+    if (callbacks.stage_finished) callbacks.stage_finished(report);
+    if (callbacks.artifact) callbacks.artifact(artifact);
+    result.stages.push_back(std::move(report));
+    result.last_stage = stage.name;
+    if (stage.name == options.until) break;
+  }
+  result.mesh = state.mesh;
+  nlohmann::json stage_list = nlohmann::json::array();
+  for (const auto& s : result.stages)
+    stage_list.push_back({{"name", s.name},
+                          {"seconds", s.seconds},
+                          {"peak_rss_bytes", s.peak_rss_bytes},
+                          {"stats", s.stats}});
+  result.report = {{"input", state.input_json},
+                   {"params", to_json(params)},
+                   {"stages", stage_list},
+                   {"result", nlohmann::json::object()}};
+  if (result.mesh) result.report["result"] = mesh::to_json(mesh::report(*result.mesh));
+  return result;
+}
+
+}  // namespace angiomesh::pipeline
