@@ -53,6 +53,7 @@ class Extractor {
     for (const auto& f : r.mesh.faces)
       if (cut_vertex_[f[0]] || cut_vertex_[f[1]] || cut_vertex_[f[2]]) ++r.cut_faces;
     r.intensity_vertices = intensity_vertices_;
+    r.cut_vertex.assign(cut_vertex_.begin(), cut_vertex_.end());
     return r;
   }
 

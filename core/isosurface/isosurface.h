@@ -22,6 +22,7 @@
 #include "angiomesh/volume/volume.h"
 
 #include <cstdint>
+#include <vector>
 
 namespace angiomesh::isosurface {
 
@@ -33,6 +34,7 @@ struct Options {
 
 struct Result {
   PolygonSoup mesh;          // triangles, mm in the volume's physical frame, oriented outward
+  std::vector<uint8_t> cut_vertex;  // per vertex: 1 when placed on an edge into a blocked voxel
   int64_t cut_faces = 0;     // faces with a vertex on an edge into a blocked voxel
   int64_t intensity_vertices = 0;  // vertices placed by the intensity interpolant
   double seconds = 0;

@@ -1,0 +1,128 @@
+// The pipeline and its parameters (core/pipeline/).
+#include "angiomesh/phantom/phantom.h"
+#include "angiomesh/pipeline/pipeline.h"
+#include "angiomesh/util/error.h"
+
+#include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
+
+namespace angiomesh {
+namespace {
+
+pipeline::Input phantom_input(phantom::Preset preset = phantom::Preset::kTree) {
+  phantom::Options o;
+  o.preset = preset;
+  return {"phantom", std::make_shared<Volume>(phantom::generate(o).volume)};
+}
+
+TEST(ParamsTest, RejectsUnknownKeysNamingTheValidOnes) {
+  pipeline::Params p;
+  try {
+    pipeline::apply(p, "anisotropyy", "3");
+    FAIL() << "unknown key accepted";
+  } catch (const InvalidInput& e) {
+    EXPECT_NE(std::string(e.what()).find("anisotropy"), std::string::npos) << e.what();
+  }
+}
+
+TEST(ParamsTest, RejectsOutOfRangeValuesWithTheRange) {
+  pipeline::Params p;
+  try {
+    pipeline::apply(p, "anisotropy", "0.5");
+    FAIL() << "anisotropy 0.5 accepted";
+  } catch (const InvalidInput& e) {
+    EXPECT_NE(std::string(e.what()).find("[1, 10]"), std::string::npos) << e.what();
+  }
+  EXPECT_THROW(pipeline::apply(p, "threads", "many"), InvalidInput);
+  EXPECT_THROW(pipeline::apply(p, "junction_mesher", "magic"), InvalidInput);
+  EXPECT_THROW(pipeline::apply(p, "level", "-1"), InvalidInput);
+}
+
+TEST(ParamsTest, AppliesTextJsonAndSeeds) {
+  pipeline::Params p;
+  pipeline::apply(p, "level", "0.25");
+  pipeline::apply(p, "level", "auto");
+  EXPECT_FALSE(p.level.has_value());
+  pipeline::apply_json(p, nlohmann::json::parse(
+                              R"({"anisotropy": 2, "rotation_optimisation": false,
+                                  "seeds": [{"voxel": [1, 2, 3]}, {"mm": [1.5, 2, -3]}]})"));
+  EXPECT_DOUBLE_EQ(p.anisotropy, 2);
+  EXPECT_FALSE(p.rotation_optimisation);
+  ASSERT_EQ(p.seeds.size(), 2u);
+  EXPECT_EQ(p.seeds[1].kind, pipeline::Seed::Kind::kPhysical);
+  EXPECT_DOUBLE_EQ(p.seeds[1].value.z(), -3);
+  EXPECT_THROW(pipeline::parse_seed("1,2", pipeline::Seed::Kind::kVoxel), InvalidInput);
+  EXPECT_THROW(pipeline::parse_seed("1,2,3.5", pipeline::Seed::Kind::kVoxel), InvalidInput);
+  const auto j = pipeline::to_json(p);
+  EXPECT_EQ(j["seeds"].size(), 2u);
+  EXPECT_EQ(j["level"], "auto");
+}
+
+TEST(PipelineTest, RunsStagesInOrderAndEmitsEachArtifact) {
+  std::vector<std::string> started, finished, artifacts;
+  pipeline::Callbacks cb;
+  cb.stage_started = [&](const std::string& s, int n, int) {
+    started.push_back(s);
+    EXPECT_EQ(n, int(started.size())) << "stages are numbered from 1 in order";
+  };
+  cb.stage_finished = [&](const pipeline::StageReport& r) {
+    finished.push_back(r.name);
+    EXPECT_GE(r.seconds, 0);
+    EXPECT_GT(r.peak_rss_bytes, 0);
+  };
+  cb.artifact = [&](const pipeline::Artifact& a) {
+    artifacts.push_back(a.stage);
+    if (a.kind == pipeline::Artifact::Kind::kMesh) EXPECT_TRUE(a.mesh && !a.mesh->faces.empty());
+    if (a.kind == pipeline::Artifact::Kind::kVolume) EXPECT_TRUE(a.volume && !a.volume->empty());
+  };
+  const auto r = pipeline::run(phantom_input(), {}, {}, cb);
+  const auto names = pipeline::stage_names();
+  EXPECT_EQ(started, names);
+  EXPECT_EQ(finished, names);
+  EXPECT_EQ(artifacts, names);
+  ASSERT_TRUE(r.mesh);
+  EXPECT_EQ(r.report["stages"].size(), names.size());
+  EXPECT_EQ(r.report["result"]["genus"], 0);
+  EXPECT_TRUE(r.report["stages"][1]["stats"].contains("level")) << "the t used is reported";
+}
+
+TEST(PipelineTest, StopsAfterTheRequestedStage) {
+  pipeline::RunOptions o;
+  o.until = "levelset";
+  const auto r = pipeline::run(phantom_input(), {}, o);
+  EXPECT_EQ(r.last_stage, "levelset");
+  EXPECT_EQ(r.stages.size(), 2u);
+  EXPECT_FALSE(r.mesh) << "no mesh before the isosurface stage";
+  o.until = "nonsense";
+  EXPECT_THROW(pipeline::run(phantom_input(), {}, o), InvalidInput);
+}
+
+TEST(PipelineTest, ReportsNoVesselFoundOnAnAllZeroVolume) {
+  auto v = std::make_shared<Volume>();
+  v->dims = {16, 16, 16};
+  v->data.assign(4096, 0.f);
+  try {
+    pipeline::run({"zeros", v}, {});
+    FAIL() << "an all-zero volume produced a mesh";
+  } catch (const InvalidInput& e) {
+    EXPECT_NE(std::string(e.what()).find("no vessel found"), std::string::npos) << e.what();
+  }
+}
+
+TEST(PipelineTest, StopsOnCancellation) {
+  CancelToken cancel;
+  pipeline::Callbacks cb;
+  cb.stage_finished = [&](const pipeline::StageReport& r) {
+    if (r.name == "volume") cancel.cancel();
+  };
+  EXPECT_THROW(pipeline::run(phantom_input(), {}, {}, cb, cancel), Cancelled);
+}
+
+TEST(PipelineTest, RejectsSeedsInBackground) {
+  pipeline::Params p;
+  p.seeds.push_back({pipeline::Seed::Kind::kVoxel, {1, 1, 1}});
+  EXPECT_THROW(pipeline::run(phantom_input(), p), InvalidInput);
+}
+
+}  // namespace
+}  // namespace angiomesh
