@@ -233,7 +233,7 @@ class Marcher {
       const HeapEntry top = heap_.top();
       heap_.pop();
       ++popped_;
-      if ((popped_ & 0xFFFF) == 0) {
+      if ((popped_ & 0xFFF) == 0) {
         ctx_.cancel.throw_if_cancelled(kStage);
         const double fraction =
             o_.level ? std::min(1.0, double(top.eta) / *o_.level)
