@@ -11,6 +11,7 @@ endif()
 option(ANGIOMESH_BUILD_TESTS "Build the GoogleTest suite" ${ANGIOMESH_TOP_LEVEL})
 option(ANGIOMESH_BUILD_SERVER "Build the gRPC server, proto library and remote client commands" ON)
 option(ANGIOMESH_SANITIZE "Build with AddressSanitizer and UBSan" OFF)
+option(ANGIOMESH_BUILD_BENCH "Build angiomesh-bench (bench/run)" ${ANGIOMESH_TOP_LEVEL})
 option(ANGIOMESH_USE_CCACHE "Use ccache when it is installed" ON)
 
 if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
@@ -37,6 +38,9 @@ if(ANGIOMESH_BUILD_SERVER AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/server/CMakeLis
   add_subdirectory(server)
 endif()
 add_subdirectory(client)
+if(ANGIOMESH_BUILD_BENCH)
+  add_subdirectory(bench)
+endif()
 
 if(ANGIOMESH_BUILD_TESTS)
   enable_testing()

@@ -1,0 +1,93 @@
+// angiomesh-bench: runs the pipeline on a benchmark case and writes a JSON report per stage
+// (seconds, peak RSS, counts, quality), with ITK's topology-checked fast marching side by side.
+// Run one case per process so peak RSS belongs to that case (bench/run does that).
+#include "itk_fast_marching.h"
+
+#include "angiomesh/phantom/phantom.h"
+#include "angiomesh/pipeline/pipeline.h"
+#include "angiomesh/util/error.h"
+#include "angiomesh/volume/io.h"
+
+#include <CLI/CLI.hpp>
+#include <nlohmann/json.hpp>
+#include <spdlog/spdlog.h>
+#include <fstream>
+#include <iostream>
+
+namespace {
+
+using namespace angiomesh;
+
+nlohmann::json run_case(const std::string& name, const std::filesystem::path& data, bool with_itk,
+                        const std::string& until) {
+  pipeline::Input input;
+  if (name.rfind("phantom:", 0) == 0) {
+    phantom::Options o;
+    o.preset = phantom::parse_preset(name.substr(8));
+    input.volume = std::make_shared<Volume>(phantom::generate(o).volume);
+    input.path = name;
+  } else {
+    input.path = data / name;
+    if (!std::filesystem::exists(input.path))
+      return {{"case", name}, {"skipped", "not found: " + input.path.string()}};
+  }
+  std::shared_ptr<const Volume> normalized;
+  pipeline::Callbacks callbacks;
+  callbacks.artifact = [&](const pipeline::Artifact& a) {
+    if (a.stage == "volume") normalized = a.volume;
+  };
+  pipeline::RunOptions options;
+  options.until = until;
+  const pipeline::Params params;
+  const auto result = pipeline::run(input, params, options, callbacks);
+  nlohmann::json report = result.report;
+  report["case"] = name;
+  double ours_seconds = 0;
+  for (const auto& s : result.stages)
+    if (s.name == "levelset" || s.name == "isosurface") ours_seconds += s.seconds;
+  report["levelset_isosurface_seconds"] = ours_seconds;
+  if (with_itk && normalized) {
+    const auto& ls = result.stages.at(1).stats;
+    std::vector<std::array<int, 3>> seeds;
+    for (const auto& s : ls["seeds"]) seeds.push_back({s[0].get<int>(), s[1].get<int>(), s[2].get<int>()});
+    const double level = ls["level"].get<double>();
+    const auto& sp = normalized->spacing;
+    const auto itk = bench::itk_fast_marching(normalized->dims, {sp.x(), sp.y(), sp.z()},
+                                              normalized->data, seeds, level, params.cost_min);
+    const double ours_levelset = result.stages.at(1).seconds;
+    report["itk_fast_marching"] = {
+        {"seconds", itk.seconds},
+        {"reached_voxels", itk.reached},
+        {"voxels_per_second", itk.seconds > 0 ? double(itk.reached) / itk.seconds : 0.0},
+        {"ours_levelset_seconds", ours_levelset},
+        {"ours_conquered_voxels", ls["conquered_voxels"]},
+        {"speedup_levelset", ours_levelset > 0 ? itk.seconds / ours_levelset : 0.0},
+        {"speedup_levelset_isosurface", ours_seconds > 0 ? itk.seconds / ours_seconds : 0.0}};
+  }
+  return report;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"angiomesh-bench: stage timings, memory and quality on one benchmark case"};
+  std::string name = "phantom:paper-scale", out, until;
+  std::string data = "../shared/data";
+  bool no_itk = false;
+  app.add_option("--case", name, "phantom:NAME or a path relative to --data");
+  app.add_option("--data", data, "The shared data folder");
+  app.add_option("--out", out, "Write the JSON report here (default: stdout)");
+  app.add_option("--until", until, "Last stage to run");
+  app.add_flag("--no-itk", no_itk, "Skip the ITK fast-marching baseline");
+  CLI11_PARSE(app, argc, argv);
+  spdlog::set_level(spdlog::level::warn);
+  try {
+    const auto report = run_case(name, data, !no_itk, until);
+    if (out.empty()) std::cout << report.dump(2) << "\n";
+    else std::ofstream(out) << report.dump(2) << "\n";
+  } catch (const angiomesh::Error& e) {
+    std::cerr << "angiomesh-bench: " << e.what() << "\n";
+    return 2;
+  }
+  return 0;
+}
