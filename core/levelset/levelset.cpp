@@ -181,7 +181,10 @@ class Marcher {
   int admit(int64_t idx) {
     const uint16_t mask = conquered_mask(idx);
     if (mask == 0) {
-      if (std::binary_search(is_seed_.begin(), is_seed_.end(), idx)) return uf_.add();
+      if (std::binary_search(is_seed_.begin(), is_seed_.end(), idx)) {
+        ++labels_;
+        return uf_.add();
+      }
       return -1;
     }
     if (tables_.outside_components[mask] != 1) return -1;
@@ -200,7 +203,10 @@ class Marcher {
     for (int a = 0; a < pieces; ++a)
       for (int b = a + 1; b < pieces; ++b)
         if (root_of_piece[a] == root_of_piece[b]) return -1;  // a handle
-    for (int a = 1; a < pieces; ++a) uf_.unite(root_of_piece[a], root_of_piece[0]);
+    for (int a = 1; a < pieces; ++a) {
+      uf_.unite(root_of_piece[a], root_of_piece[0]);
+      merge_log_.push_back({sequence_.size(), root_of_piece[a], root_of_piece[0]});
+    }
     ++merges_;
     return uf_.find(root_of_piece[0]);
   }
@@ -274,11 +280,16 @@ class Marcher {
     r.merges = merges_;
     if (keep_ == 0) throw InvalidInput(kStage, "no vessel found: the front never left the seeds");
     r.level = o_.level ? *o_.level : double(eta_[sequence_[keep_ - 1]]);
-    // Components among the kept voxels: keep the largest (the main tree), report the others.
+    // Components among the kept voxels: replay only the merges that happened before the cut-off
+    // of the growth curve, keep the largest component (the main tree), report the others.
+    UnionFind kept;
+    for (int n = 0; n < labels_; ++n) kept.add();
+    for (const auto& m : merge_log_)
+      if (m.position < keep_) kept.unite(m.a, m.b);
     std::vector<int64_t> size_by_root;
     std::vector<int> roots;
     for (size_t s = 0; s < keep_; ++s) {
-      const int root = uf_.find(label_[sequence_[s]]);
+      const int root = kept.find(label_[sequence_[s]]);
       if (root >= int(size_by_root.size())) size_by_root.resize(root + 1, 0);
       if (size_by_root[root]++ == 0) roots.push_back(root);
     }
@@ -291,7 +302,7 @@ class Marcher {
                    size_by_root[main_root]);
     r.inside.assign(eta_.size(), 0);
     for (size_t s = 0; s < keep_; ++s)
-      if (uf_.find(label_[sequence_[s]]) == main_root) {
+      if (kept.find(label_[sequence_[s]]) == main_root) {
         r.inside[sequence_[s]] = 1;
         ++r.conquered;
       }
@@ -326,6 +337,12 @@ class Marcher {
   std::vector<int64_t> is_seed_;
   std::priority_queue<HeapEntry, std::vector<HeapEntry>, std::greater<>> heap_;
   UnionFind uf_;
+  int labels_ = 0;
+  struct Merge {
+    size_t position;  // conquest count when the fronts merged
+    int a, b;
+  };
+  std::vector<Merge> merge_log_;
   int64_t bright_count_ = 0;
   int64_t popped_ = 0;
   int64_t merges_ = 0;
