@@ -118,6 +118,20 @@ TEST(PipelineTest, StopsOnCancellation) {
   EXPECT_THROW(pipeline::run(phantom_input(), {}, {}, cb, cancel), Cancelled);
 }
 
+TEST(PipelineTest, AcceptsSeedsInPhysicalCoordinates) {
+  auto input = phantom_input();
+  pipeline::RunOptions o;
+  o.until = "levelset";
+  const auto automatic = pipeline::run(input, {}, o);
+  const auto& s = automatic.stages[1].stats["seeds"][0];
+  const Eigen::Vector3d voxel(s[0].get<double>(), s[1].get<double>(), s[2].get<double>());
+  pipeline::Params p;
+  p.seeds.push_back({pipeline::Seed::Kind::kPhysical, input.volume->to_physical(voxel)});
+  const auto physical = pipeline::run(input, p, o);
+  EXPECT_EQ(physical.stages[1].stats["seeds"][0], s) << "the mm seed maps back to the same voxel";
+  EXPECT_EQ(physical.stages[1].stats["seed_rule"], "given");
+}
+
 TEST(PipelineTest, RejectsSeedsInBackground) {
   pipeline::Params p;
   p.seeds.push_back({pipeline::Seed::Kind::kVoxel, {1, 1, 1}});
