@@ -13,6 +13,10 @@
 
 namespace angiomesh::volume {
 
+// What read() and from_raw() do with NaN/Inf intensities (after the file's own scaling):
+// kReject throws InvalidInput naming how many voxels are non-finite and the first one (i,j,k);
+// kReplaceWithMinimum replaces each by the smallest finite intensity (logged as a warning). A volume
+// with no finite voxel is InvalidInput under both.
 enum class NonFinitePolicy { kReject, kReplaceWithMinimum };
 
 struct ReadOptions {
@@ -31,11 +35,21 @@ struct VolumeInfo {
 
 // Reads .nii/.nii.gz (NIfTI-1/2, scl_slope/inter and qform/sform honoured), .nrrd/.nhdr,
 // .mha/.mhd, legacy .vtk structured points, or a DICOM series folder. Intensities are raw (file
-// units after scaling), not normalised.
+// units after scaling), not normalised. ITK 5.2 reads only NIfTI-1, so NIfTI-2 headers (frame from
+// sform, else qform, else pixdim) are decoded by angiomesh itself. Only 3-D (or 2-D) scalar
+// images: a 4th axis of size > 1 or several components per voxel is InvalidInput.
+// Checked on the header, before the voxels are allocated: the magic, dims > 0 and their product
+// against max_voxels (ResourceExhausted), spacing finite and > 0, and the declared data bytes
+// against the file size (detached .raw/.nhdr data must match exactly, embedded data must be
+// complete). A .nii.gz is inflated through a fixed buffer and refused once it runs more than 1 MiB
+// past its declared size. DICOM: the files of one SeriesInstanceUID must share size, pixel spacing
+// and orientation and lie at distinct, uniformly spaced positions without in-plane shift; the
+// slice spacing is the mean step. ITK exceptions become InvalidInput with ITK's message.
 Volume read(const std::filesystem::path& path, const ReadOptions& options = {},
             VolumeInfo* info = nullptr);
 
 // Writes .nii/.nii.gz, .nrrd/.nhdr or .mha/.mhd (chosen by extension) with float voxels.
+// Throws InvalidInput for another extension, a malformed volume or a failed write.
 void write(const Volume& volume, const std::filesystem::path& path);
 
 // Raw voxels as sent by the proto API.
@@ -64,8 +78,11 @@ struct NormalizeOptions {
 struct NormalizeResult {
   double low = 0, high = 1;  // the window used, raw units
 };
-// Maps intensities linearly so the window becomes [0,1], clamped. Throws InvalidInput on an empty
-// volume or a window of zero width (a constant image).
+// Maps intensities linearly so the window becomes [0,1], clamped. Percentiles are exact (linear
+// interpolation between ranks, as numpy) from a histogram with per-bin min/max: no copy or sort.
+// When the percentile window has zero width but the image is not constant (e.g. > 99.5 % zeroed
+// background) the full [min, max] is used, with a warning. Throws InvalidInput on an empty volume,
+// NaN/Inf intensities, percentiles outside 0 <= low < high <= 100, or a constant image.
 NormalizeResult normalize(Volume& volume, const NormalizeOptions& options = {});
 
 }  // namespace angiomesh::volume
