@@ -44,14 +44,39 @@ struct Report {
   double scaled_jacobian_mean = 1;
   int64_t inverted_faces = 0;              // quads with a corner scaled Jacobian <= 0
   std::optional<DistanceReport> distance;  // filled when a reference is given
+  // Added with the implementation (foundation issue):
+  int64_t boundary_edges = 0;              // edges with exactly one face
+  int64_t unreferenced_vertices = 0;       // points no face uses (left out of V in χ and valence)
+  bool self_intersections_checked = false; // false when ReportOptions::self_intersections is off
 };
 
+// Definitions (report.cpp, report_cgal.cpp):
+// - Edges are the distinct unordered vertex pairs of consecutive face corners; V counts the
+//   vertices some face uses, so euler_characteristic = (vertices - unreferenced) - edges + faces.
+// - genus = Σ over components of (2 - χ_c - b_c) / 2 (b_c: boundary loops of the component).
+// - Boundary loops follow each vertex's fans, so two holes meeting at one vertex count as two.
+// - aspect ratio of an n-gon: L_max² / area, scaled so the regular n-gon scores 1
+//   (triangle: L_max²·√3/(4A), quad: L_max²/A; a 2:1 rectangle scores 2); degenerate faces skipped.
+// - Angle deviation and scaled Jacobian are over quad corners only (triangles and larger polygons
+//   are left out). A corner's scaled Jacobian is (e_next × e_prev)·n / (|e_next||e_prev|) with n
+//   the quad's own (Newell) normal: 1 for a right angle, <= 0 where the quad folds or is concave.
+// - Self-intersections: polygons are fan-triangulated; degenerate triangles are skipped; pairs of
+//   faces that share vertices count only if they overlap beyond the shared vertex or edge.
+// - Distances: see distance() below.
 struct ReportOptions {
   bool self_intersections = true;  // the CGAL check is the slowest part; off for quick checks
 };
 
+// Throws InvalidInput when a face index is out of range, a face has < 3 vertices or a point is not
+// finite (the readers never return such soups). About 1 s per 200k triangles on one core.
 Report report(const PolygonSoup& soup, const PolygonSoup* reference = nullptr,
               const ReportOptions& options = {});
+// Distances between two surfaces through an AABB tree of the other's (fan-triangulated) faces.
+// Each surface is sampled at its vertices and at the centroids of a uniform k×k subdivision of
+// each triangle, k chosen so sub-triangles are no larger than 1.5 × the other surface's mean edge
+// length (coarse meshes are measured over their faces, not only at their vertices; at most ~4M
+// samples, k <= 64). hausdorff_* are maxima over all samples; mean_* are area-weighted means over
+// the face samples. Throws InvalidInput when either soup has no faces.
 DistanceReport distance(const PolygonSoup& a, const PolygonSoup& reference);
 nlohmann::json to_json(const Report& report);
 // Human-readable multi-line text for `angiomesh check`.
