@@ -10,11 +10,22 @@
 #include <nlohmann/json_fwd.hpp>
 #include <Eigen/Core>
 #include <cstdint>
+#include <memory>
 #include <string>
 #include <vector>
 
 namespace angiomesh::phantom {
 
+// The presets (default spacing 0.5 mm, isotropic; dims at that spacing; the small presets are fixed
+// designs, the seed only drives noise, blobs and the paper-scale layout):
+//   tree         92x66x99    bifurcations and one trifurcation (degree-4 node), radii 3 -> 1 mm
+//   loop         97x30x104   a ring fed from below (circle of Willis): one cycle, genus 1
+//   kissing      81x34x94    two branches of one tree cross with a surface gap of 0.4 voxel
+//                            (0.2 mm): true genus 0, but thresholding fuses them into a handle
+//   tortuous     73x47x91    a helix and a sine wave off one junction, genus 0
+//   stenosis     61x33x132   carotid-like bifurcation, the internal branch narrows to 30 %
+//   paper-scale  288x384x185 random recursive tree with 200 bifurcations, radii 0.5-4 mm
+// Node radii are those of the spheres whose convex hulls (round cones) make the edges' vessels.
 enum class Preset { kTree, kLoop, kKissing, kTortuous, kStenosis, kPaperScale };
 
 struct Node {
@@ -31,6 +42,21 @@ struct Truth {
   std::vector<Edge> edges;
   // Signed implicit function of the true surface at p (mm): < 0 inside, 0 on the surface.
   double phi(const Eigen::Vector3d& p) const;
+};
+
+namespace detail {
+class Field;
+}
+// Truth::phi for many points: builds the branch structure once (Truth::phi rebuilds it on every
+// call, O(V + E)). Each evaluation is O(E). Copies share the immutable field; thread-safe.
+// Throws InvalidInput when an edge names a node id that does not exist.
+class Phi {
+ public:
+  explicit Phi(const Truth& truth);
+  double operator()(const Eigen::Vector3d& p) const;
+
+ private:
+  std::shared_ptr<const detail::Field> field_;
 };
 
 struct Options {
