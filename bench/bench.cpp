@@ -42,10 +42,14 @@ nlohmann::json run_case(const std::string& name, const std::filesystem::path& da
   const auto result = pipeline::run(input, params, options, callbacks);
   nlohmann::json report = result.report;
   report["case"] = name;
-  double ours_seconds = 0;
+  double ours_seconds = 0, ours_cpu = 0;
   for (const auto& s : result.stages)
-    if (s.name == "levelset" || s.name == "isosurface") ours_seconds += s.seconds;
+    if (s.name == "levelset" || s.name == "isosurface") {
+      ours_seconds += s.seconds;
+      ours_cpu += s.cpu_seconds;
+    }
   report["levelset_isosurface_seconds"] = ours_seconds;
+  report["levelset_isosurface_cpu_seconds"] = ours_cpu;
   if (with_itk && normalized) {
     const auto& ls = result.stages.at(1).stats;
     std::vector<std::array<int, 3>> seeds;
@@ -55,8 +59,12 @@ nlohmann::json run_case(const std::string& name, const std::filesystem::path& da
     const auto itk = bench::itk_fast_marching(normalized->dims, {sp.x(), sp.y(), sp.z()},
                                               normalized->data, seeds, level, params.cost_min);
     const double ours_levelset = result.stages.at(1).seconds;
+    const double ours_levelset_cpu = result.stages.at(1).cpu_seconds;
     report["itk_fast_marching"] = {
         {"seconds", itk.seconds},
+        {"cpu_seconds", itk.cpu_seconds},
+        {"ours_levelset_cpu_seconds", ours_levelset_cpu},
+        {"speedup_levelset_cpu", ours_levelset_cpu > 0 ? itk.cpu_seconds / ours_levelset_cpu : 0.0},
         {"reached_voxels", itk.reached},
         {"voxels_per_second", itk.seconds > 0 ? double(itk.reached) / itk.seconds : 0.0},
         {"ours_levelset_seconds", ours_levelset},

@@ -6,6 +6,7 @@
 #include <itkImageRegionConstIterator.h>
 #include <algorithm>
 #include <chrono>
+#include <time.h>
 
 namespace angiomesh::bench {
 
@@ -47,10 +48,14 @@ ItkFastMarchingResult itk_fast_marching(const std::array<int64_t, 3>& dims,
   criterion->SetThreshold(stopping_value);
   fm->SetStoppingCriterion(criterion);
   fm->SetTopologyCheck(FastMarching::Strict);
+  timespec c0{}, c1{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c0);
   const auto start = std::chrono::steady_clock::now();
   fm->Update();
   ItkFastMarchingResult r;
   r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c1);
+  r.cpu_seconds = double(c1.tv_sec - c0.tv_sec) + 1e-9 * double(c1.tv_nsec - c0.tv_nsec);
   const float* out = fm->GetOutput()->GetBufferPointer();
   for (size_t n = 0; n < normalized.size(); ++n) r.reached += out[n] <= stopping_value;
   return r;

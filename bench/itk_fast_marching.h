@@ -11,6 +11,7 @@ namespace angiomesh::bench {
 
 struct ItkFastMarchingResult {
   double seconds = 0;
+  double cpu_seconds = 0;
   int64_t reached = 0;  // voxels with arrival time <= stopping value
 };
 

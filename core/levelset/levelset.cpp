@@ -1,6 +1,7 @@
 #include "angiomesh/levelset/levelset.h"
 
 #include "angiomesh/util/error.h"
+#include "angiomesh/util/zeroed_array.h"
 
 #include <spdlog/spdlog.h>
 #include <algorithm>
@@ -10,7 +11,6 @@
 #include <cmath>
 #include <limits>
 #include <numeric>
-#include <queue>
 #include <sstream>
 
 namespace angiomesh::levelset {
@@ -82,13 +82,47 @@ const LinkTables& link_tables() {
   return tables;
 }
 
-struct HeapEntry {
-  float eta;
-  int64_t index;
-  bool operator>(const HeapEntry& o) const {
-    return eta > o.eta || (eta == o.eta && index > o.index);
+// Monotone priority queue on 64-bit keys (radix heap, Ahuja et al. 1990): amortised O(log C)
+// with a few sequential vector pushes instead of a binary heap's scattered swaps. Keys are
+// (arrival-time float bits << 33 | voxel index), so pops come in arrival order with ties broken by
+// voxel index.
+class RadixHeap {
+ public:
+  bool empty() const { return size_ == 0; }
+  uint64_t last() const { return last_; }
+  void push(uint64_t key) {
+    buckets_[bucket(key)].push_back(key);
+    ++size_;
   }
+  uint64_t pop() {
+    if (buckets_[0].empty()) {
+      size_t b = 1;
+      while (buckets_[b].empty()) ++b;
+      last_ = *std::min_element(buckets_[b].begin(), buckets_[b].end());
+      for (uint64_t key : buckets_[b]) buckets_[bucket(key)].push_back(key);
+      buckets_[b].clear();
+    }
+    const uint64_t key = buckets_[0].back();
+    buckets_[0].pop_back();
+    --size_;
+    return key;
+  }
+
+ private:
+  size_t bucket(uint64_t key) const {
+    return key == last_ ? 0 : size_t(64 - std::countl_zero(key ^ last_));
+  }
+  std::array<std::vector<uint64_t>, 65> buckets_;
+  uint64_t last_ = 0;
+  size_t size_ = 0;
 };
+
+constexpr int kIndexBits = 33;
+constexpr uint64_t kIndexMask = (uint64_t{1} << kIndexBits) - 1;
+uint64_t make_key(uint32_t eta_bits, int64_t index) {
+  return (uint64_t{eta_bits} << kIndexBits) | uint64_t(index);
+}
+uint32_t float_bits(float eta) { return std::bit_cast<uint32_t>(eta); }  // monotone for eta >= 0
 
 class UnionFind {
  public:
@@ -101,12 +135,15 @@ class UnionFind {
     return a;
   }
   void unite(int a, int b) { parent_[find(a)] = find(b); }
+  int size() const { return static_cast<int>(parent_.size()); }
 
  private:
   std::vector<int> parent_;
 };
 
-// The march of paper §2.1 on the Freudenthal triangulation; see levelset.h.
+// The march of paper §2.1 on the Freudenthal triangulation; see levelset.h. Per-voxel state lives
+// in ZeroedArrays, so memory is touched only where the front goes: η is meaningful only where
+// state != kFree, and labels are 1-based (0 = none).
 class Marcher {
  public:
   Marcher(const Volume& volume, const Options& options, const StageContext& context)
@@ -121,19 +158,21 @@ class Marcher {
     }
     mean_spacing_ = v_.spacing.mean();
     const size_t count = static_cast<size_t>(v_.voxel_count());
-    eta_.assign(count, kInf);
-    state_.assign(count, uint8_t(VoxelState::kFree));
-    label_.assign(count, -1);
+    eta_ = ZeroedArray<float>(count);
+    state_ = ZeroedArray<uint8_t>(count);
+    label_ = ZeroedArray<int32_t>(count);
+    uf_.add();  // label 0: none
   }
 
   Result run(const std::vector<Eigen::Vector3i>& seeds) {
     const auto start = std::chrono::steady_clock::now();
     for (const auto& s : seeds) {
       const int64_t idx = v_.index(s.x(), s.y(), s.z());
-      if (eta_[idx] == 0) continue;
+      if (state_[idx] != uint8_t(VoxelState::kFree)) continue;
+      state_[idx] = uint8_t(VoxelState::kFront);
       eta_[idx] = 0;
       is_seed_.push_back(idx);
-      heap_.push({0.f, idx});
+      heap_.push(make_key(0, idx));
     }
     std::sort(is_seed_.begin(), is_seed_.end());
     march();
@@ -143,6 +182,11 @@ class Marcher {
   }
 
  private:
+  static constexpr uint8_t kFree = uint8_t(VoxelState::kFree);
+  static constexpr uint8_t kFront = uint8_t(VoxelState::kFront);
+  static constexpr uint8_t kConquered = uint8_t(VoxelState::kConquered);
+  static constexpr uint8_t kBlocked = uint8_t(VoxelState::kBlocked);
+
   bool on_border(int64_t idx) const {
     const auto& d = v_.dims;
     const int64_t i = idx % d[0], j = (idx / d[0]) % d[1], k = idx / (d[0] * d[1]);
@@ -172,22 +216,19 @@ class Marcher {
   uint16_t conquered_mask(int64_t idx) const {
     uint16_t mask = 0;
     for (int n = 0; n < kLink; ++n)
-      if (state_[idx + step_[n]] == uint8_t(VoxelState::kConquered)) mask |= uint16_t(1u << n);
+      if (state_[idx + step_[n]] == kConquered) mask |= uint16_t(1u << n);
     return mask;
   }
 
   // Decides whether conquering idx keeps every component of the object contractible. Returns the
-  // label to give it, or -1 when it must be blocked. Joins labels when distinct fronts merge.
+  // label to give it, or 0 when it must be blocked. Joins labels when distinct fronts merge.
   int admit(int64_t idx) {
     const uint16_t mask = conquered_mask(idx);
     if (mask == 0) {
-      if (std::binary_search(is_seed_.begin(), is_seed_.end(), idx)) {
-        ++labels_;
-        return uf_.add();
-      }
-      return -1;
+      if (std::binary_search(is_seed_.begin(), is_seed_.end(), idx)) return uf_.add();
+      return 0;
     }
-    if (tables_.outside_components[mask] != 1) return -1;
+    if (tables_.outside_components[mask] != 1) return 0;
     const int pieces = tables_.inside_components[mask];
     if (pieces == 1) return label_[idx + step_[std::countr_zero(mask)]];
     // Several local pieces: allowed only if each belongs to a different front (seed component).
@@ -198,11 +239,10 @@ class Marcher {
       if (!(mask & (1u << n))) continue;
       const int root = uf_.find(label_[idx + step_[n]]);
       if (root_of_piece[comp[n]] == -1) root_of_piece[comp[n]] = root;
-      else if (root_of_piece[comp[n]] != root) return -1;  // cannot happen: a piece is connected
     }
     for (int a = 0; a < pieces; ++a)
       for (int b = a + 1; b < pieces; ++b)
-        if (root_of_piece[a] == root_of_piece[b]) return -1;  // a handle
+        if (root_of_piece[a] == root_of_piece[b]) return 0;  // a handle
     for (int a = 1; a < pieces; ++a) {
       uf_.unite(root_of_piece[a], root_of_piece[0]);
       merge_log_.push_back({sequence_.size(), root_of_piece[a], root_of_piece[0]});
@@ -211,20 +251,28 @@ class Marcher {
     return uf_.find(root_of_piece[0]);
   }
 
-  void conquer(int64_t idx, float eta, int label) {
-    state_[idx] = uint8_t(VoxelState::kConquered);
+  void conquer(int64_t idx, int label) {
+    const float eta = eta_[idx];
+    state_[idx] = kConquered;
     label_[idx] = label;
     sequence_.push_back(idx);
     bright_count_ += f(idx) >= o_.iso_intensity;
     for (int n = 0; n < kLink; ++n) {
       const int64_t y = idx + step_[n];
       const uint8_t s = state_[y];
-      if (s == uint8_t(VoxelState::kConquered)) continue;
+      if (s == kConquered) continue;
       const float candidate = static_cast<float>(eta + step_cost(y, n));
-      if (candidate < eta_[y]) eta_[y] = candidate;
-      if (s == uint8_t(VoxelState::kBlocked) || candidate <= eta_[y]) {
-        state_[y] = uint8_t(VoxelState::kFront);
-        heap_.push({eta_[y], y});
+      if (s == kFree || candidate < eta_[y]) {
+        eta_[y] = candidate;
+        state_[y] = kFront;
+        heap_.push(make_key(float_bits(candidate), y));
+      } else if (s == kBlocked) {
+        // Retry now: the neighbourhood changed. The key must not precede the last pop.
+        state_[y] = kFront;
+        const uint32_t now = uint32_t(heap_.last() >> kIndexBits);
+        uint64_t key = make_key(std::max(now, float_bits(eta_[y])), y);
+        if (key < heap_.last()) key = make_key(now + 1, y);
+        heap_.push(key);
       }
     }
   }
@@ -235,27 +283,28 @@ class Marcher {
     int64_t best_score = 0;
     int64_t best_bright = 0;
     size_t best_count = 0;
+    double front = 0;
     while (!heap_.empty()) {
-      const HeapEntry top = heap_.top();
-      heap_.pop();
+      const uint64_t key = heap_.pop();
+      const int64_t idx = int64_t(key & kIndexMask);
+      front = double(std::bit_cast<float>(uint32_t(key >> kIndexBits)));
       ++popped_;
       if ((popped_ & 0xFFF) == 0) {
         ctx_.cancel.throw_if_cancelled(kStage);
         const double fraction =
-            o_.level ? std::min(1.0, double(top.eta) / *o_.level)
+            o_.level ? std::min(1.0, front / *o_.level)
                      : std::min(1.0, double(sequence_.size()) / std::max<double>(1, cap));
         ctx_.progress(fraction, "fast marching");
       }
-      if (state_[top.index] == uint8_t(VoxelState::kConquered) || top.eta > eta_[top.index])
-        continue;
-      if (o_.level && top.eta > *o_.level) break;
-      if (on_border(top.index)) continue;  // the object never touches the volume border
-      const int label = admit(top.index);
-      if (label < 0) {
-        state_[top.index] = uint8_t(VoxelState::kBlocked);
+      if (state_[idx] == kConquered) continue;  // stale entry
+      if (o_.level && front > *o_.level) break;
+      if (on_border(idx)) continue;  // the object never touches the volume border
+      const int label = admit(idx);
+      if (label == 0) {
+        state_[idx] = kBlocked;
         continue;
       }
-      conquer(top.index, top.eta, label);
+      conquer(idx, label);
       if (o_.level) continue;
       // Growth curve (see levelset.h): score = dark conquered − bright conquered.
       const auto count = static_cast<int64_t>(sequence_.size());
@@ -264,6 +313,7 @@ class Marcher {
         best_score = score;
         best_count = sequence_.size();
         best_bright = bright_count_;
+        best_front_ = front;
       }
       // Past the minimum by half the vessel volume found so far: the front is in background.
       const int64_t rise = std::max<int64_t>(2000, best_bright / 2);
@@ -279,18 +329,17 @@ class Marcher {
     r.popped = popped_;
     r.merges = merges_;
     if (keep_ == 0) throw InvalidInput(kStage, "no vessel found: the front never left the seeds");
-    r.level = o_.level ? *o_.level : double(eta_[sequence_[keep_ - 1]]);
+    r.level = o_.level ? *o_.level : best_front_;
     // Components among the kept voxels: replay only the merges that happened before the cut-off
     // of the growth curve, keep the largest component (the main tree), report the others.
     UnionFind kept;
-    for (int n = 0; n < labels_; ++n) kept.add();
+    for (int n = 0; n < uf_.size(); ++n) kept.add();
     for (const auto& m : merge_log_)
       if (m.position < keep_) kept.unite(m.a, m.b);
-    std::vector<int64_t> size_by_root;
+    std::vector<int64_t> size_by_root(size_t(uf_.size()), 0);
     std::vector<int> roots;
     for (size_t s = 0; s < keep_; ++s) {
       const int root = kept.find(label_[sequence_[s]]);
-      if (root >= int(size_by_root.size())) size_by_root.resize(root + 1, 0);
       if (size_by_root[root]++ == 0) roots.push_back(root);
     }
     int main_root = roots.front();
@@ -300,25 +349,28 @@ class Marcher {
     if (roots.size() > 1)
       spdlog::warn("levelset: {} separate fronts; keeping the largest ({} voxels)", roots.size(),
                    size_by_root[main_root]);
-    r.inside.assign(eta_.size(), 0);
+    const size_t count = static_cast<size_t>(v_.voxel_count());
+    r.inside.assign(count, 0);
     for (size_t s = 0; s < keep_; ++s)
       if (kept.find(label_[sequence_[s]]) == main_root) {
         r.inside[sequence_[s]] = 1;
         ++r.conquered;
       }
-    for (size_t idx = 0; idx < eta_.size(); ++idx) {
+    r.arrival.assign(count, kInf);
+    for (size_t idx = 0; idx < count; ++idx) {
+      if (state_[idx] == kFree) continue;
+      r.arrival[idx] = eta_[idx];
       if (r.inside[idx] || !(eta_[idx] <= r.level)) continue;
       int64_t edges = 0;
       for (int n = 0; n < kLink; ++n) {
         const int64_t y = int64_t(idx) + step_[n];
-        if (y >= 0 && y < int64_t(eta_.size()) && r.inside[y]) ++edges;
+        if (y >= 0 && y < int64_t(count) && r.inside[y]) ++edges;
       }
       if (edges > 0) {
         ++r.blocked;
         r.cut_edges += edges;
       }
     }
-    r.arrival = std::move(eta_);
     return r;
   }
 
@@ -330,14 +382,13 @@ class Marcher {
   std::array<double, kLink> length_{};
   std::array<Eigen::Vector3d, kLink> unit_{};
   double mean_spacing_ = 1;
-  std::vector<float> eta_;
-  std::vector<uint8_t> state_;
-  std::vector<int32_t> label_;
+  ZeroedArray<float> eta_;
+  ZeroedArray<uint8_t> state_;
+  ZeroedArray<int32_t> label_;
   std::vector<int64_t> sequence_;  // conquered voxels in conquest order
   std::vector<int64_t> is_seed_;
-  std::priority_queue<HeapEntry, std::vector<HeapEntry>, std::greater<>> heap_;
+  RadixHeap heap_;
   UnionFind uf_;
-  int labels_ = 0;
   struct Merge {
     size_t position;  // conquest count when the fronts merged
     int a, b;
@@ -347,6 +398,7 @@ class Marcher {
   int64_t popped_ = 0;
   int64_t merges_ = 0;
   size_t keep_ = 0;
+  double best_front_ = 0;
 };
 
 }  // namespace
@@ -387,58 +439,57 @@ std::vector<Eigen::Vector3i> validate_seeds(const Volume& v,
 Eigen::Vector3i automatic_seed(const Volume& v, const Options& options) {
   const auto& d = v.dims;
   const int64_t count = v.voxel_count();
-  std::vector<int32_t> component(static_cast<size_t>(count), -1);
-  std::vector<int64_t> stack;
-  int32_t best = -1;
-  int64_t best_size = 0;
-  int32_t next = 0;
   const std::array<int64_t, 3> stride{1, d[0], d[0] * d[1]};
-  for (int64_t start = 0; start < count; ++start) {
-    if (component[start] >= 0 || v.data[start] < options.iso_intensity) continue;
-    int64_t size = 0;
-    component[start] = next;
-    stack.push_back(start);
-    while (!stack.empty()) {
-      const int64_t idx = stack.back();
-      stack.pop_back();
-      ++size;
-      const std::array<int64_t, 3> c{idx % d[0], (idx / d[0]) % d[1], idx / (d[0] * d[1])};
-      for (int a = 0; a < 3; ++a)
-        for (int s : {-1, 1}) {
-          if (c[a] + s < 1 || c[a] + s > d[a] - 2) continue;
-          const int64_t y = idx + s * stride[a];
-          if (component[y] < 0 && v.data[y] >= options.iso_intensity) {
-            component[y] = next;
-            stack.push_back(y);
-          }
-        }
-    }
-    if (size > best_size) {
-      best_size = size;
-      best = next;
-    }
-    ++next;
-  }
-  if (best < 0)
-    throw InvalidInput(kStage, "no vessel found: no voxel reaches the normalised intensity " +
-                                   std::to_string(options.iso_intensity));
-  double best_sum = -1;
-  Eigen::Vector3i seed(-1, -1, -1);
+  ZeroedArray<uint8_t> visited(static_cast<size_t>(count));
+  std::vector<int64_t> stack;
+  int64_t best_size = 0, best_seed = -1;
+  auto box_sum = [&](int64_t idx) {
+    double sum = 0;
+    for (int64_t dk = -1; dk <= 1; ++dk)
+      for (int64_t dj = -1; dj <= 1; ++dj)
+        for (int64_t di = -1; di <= 1; ++di) sum += v.data[idx + di + d[0] * (dj + d[1] * dk)];
+    return sum;
+  };
+  // One pass: flood-fill every bright 6-connected component (away from the border), remembering
+  // its size and its voxel with the largest 3×3×3 sum (ties: lowest index).
   for (int64_t k = 1; k < d[2] - 1; ++k)
     for (int64_t j = 1; j < d[1] - 1; ++j)
-      for (int64_t i = 1; i < d[0] - 1; ++i) {
-        if (component[v.index(i, j, k)] != best) continue;
-        double sum = 0;
-        for (int dk = -1; dk <= 1; ++dk)
-          for (int dj = -1; dj <= 1; ++dj)
-            for (int di = -1; di <= 1; ++di) sum += v.at(i + di, j + dj, k + dk);
-        if (sum > best_sum) {
-          best_sum = sum;
-          seed = Eigen::Vector3i(int(i), int(j), int(k));
+      for (int64_t start = v.index(1, j, k), end = v.index(d[0] - 1, j, k); start < end; ++start) {
+        if (visited[start] || v.data[start] < options.iso_intensity) continue;
+        int64_t size = 0, seed = -1;
+        double seed_sum = -1;
+        visited[start] = 1;
+        stack.push_back(start);
+        while (!stack.empty()) {
+          const int64_t idx = stack.back();
+          stack.pop_back();
+          ++size;
+          const double sum = box_sum(idx);
+          if (sum > seed_sum || (sum == seed_sum && idx < seed)) {
+            seed_sum = sum;
+            seed = idx;
+          }
+          const std::array<int64_t, 3> c{idx % d[0], (idx / d[0]) % d[1], idx / (d[0] * d[1])};
+          for (int a = 0; a < 3; ++a)
+            for (int s : {-1, 1}) {
+              if (c[a] + s < 1 || c[a] + s > d[a] - 2) continue;
+              const int64_t y = idx + s * stride[a];
+              if (!visited[y] && v.data[y] >= options.iso_intensity) {
+                visited[y] = 1;
+                stack.push_back(y);
+              }
+            }
+        }
+        if (size > best_size) {
+          best_size = size;
+          best_seed = seed;
         }
       }
-  if (seed.x() < 0) throw InvalidInput(kStage, "no vessel found away from the volume border");
-  return seed;
+  if (best_seed < 0)
+    throw InvalidInput(kStage, "no vessel found: no voxel away from the border reaches the "
+                               "normalised intensity " + std::to_string(options.iso_intensity));
+  return Eigen::Vector3i(int(best_seed % d[0]), int((best_seed / d[0]) % d[1]),
+                         int(best_seed / (d[0] * d[1])));
 }
 
 Result run(const Volume& normalized, const std::vector<Eigen::Vector3i>& seeds,
@@ -451,6 +502,8 @@ Result run(const Volume& normalized, const std::vector<Eigen::Vector3i>& seeds,
   if (options.level && !(*options.level > 0)) throw InvalidInput(kStage, "level must be > 0");
   for (int a = 0; a < 3; ++a)
     if (normalized.dims[a] < 3) throw InvalidInput(kStage, "volume is thinner than 3 voxels");
+  if (normalized.voxel_count() > int64_t(kIndexMask))
+    throw ResourceExhausted(kStage, "volume has more than 2^33 voxels");
   Marcher marcher(normalized, options, context);
   return marcher.run(seeds);
 }

@@ -68,7 +68,8 @@ std::vector<Eigen::Vector3i> validate_seeds(const Volume& normalized,
                                             const std::vector<Eigen::Vector3d>& voxel_coordinates,
                                             const Options& options = {});
 
-// Automatic seed: the largest 6-connected component of voxels with f >= iso_intensity is taken as
+// Automatic seed: the largest 6-connected component of voxels with f >= iso_intensity (away from
+// the one-voxel border) is taken as
 // the main vessel tree; the seed is its voxel with the largest 3×3×3 intensity sum (ties: lowest
 // index). Throws InvalidInput("no vessel found") when no voxel reaches iso_intensity.
 Eigen::Vector3i automatic_seed(const Volume& normalized, const Options& options = {});

@@ -8,11 +8,18 @@
 
 #include <spdlog/spdlog.h>
 #include <sys/resource.h>
+#include <time.h>
 #include <algorithm>
 #include <chrono>
 
 namespace angiomesh::pipeline {
 namespace {
+
+double cpu_seconds() {
+  timespec t{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
+  return double(t.tv_sec) + 1e-9 * double(t.tv_nsec);
+}
 
 int64_t peak_rss_bytes() {
   rusage usage{};
@@ -54,8 +61,9 @@ nlohmann::json run_volume(State& s, const StageContext& ctx, Artifact& artifact)
   } else {
     v = volume::read(s.input.path, read_options, &info);
   }
-  const auto [lo, hi] = std::minmax_element(v.data.begin(), v.data.end());
-  if (v.empty() || *lo == *hi)
+  const auto [lo_it, hi_it] = std::minmax_element(v.data.begin(), v.data.end());
+  const double raw_min = v.empty() ? 0 : *lo_it, raw_max = v.empty() ? 0 : *hi_it;
+  if (v.empty() || raw_min == raw_max)
     throw InvalidInput("volume", "no vessel found: the volume is constant");
   ctx.progress(0.7, "normalising");
   volume::NormalizeOptions n;
@@ -77,8 +85,8 @@ nlohmann::json run_volume(State& s, const StageContext& ctx, Artifact& artifact)
   return {{"dims", s.input_json["dims"]},
           {"spacing", s.input_json["spacing"]},
           {"format", info.format},
-          {"raw_min", double(*lo)},
-          {"raw_max", double(*hi)},
+          {"raw_min", raw_min},
+          {"raw_max", raw_max},
           {"window", {window.low, window.high}}};
 }
 
@@ -131,16 +139,13 @@ nlohmann::json run_isosurface(State& s, const StageContext& ctx, Artifact& artif
   s.mesh = std::make_shared<PolygonSoup>(std::move(r.mesh));
   artifact.kind = Artifact::Kind::kMesh;
   artifact.mesh = s.mesh;
-  mesh::ReportOptions report_options;
-  report_options.self_intersections = false;  // embedded by construction; checked in tests
-  const auto report = mesh::report(*s.mesh, nullptr, report_options);
-  return {{"vertices", report.vertices},
-          {"faces", report.faces},
-          {"euler_characteristic", report.euler_characteristic},
-          {"genus", report.genus ? nlohmann::json(*report.genus) : nlohmann::json()},
-          {"components", report.components},
-          {"closed", report.closed},
-          {"manifold", report.manifold},
+  // Marching tetrahedra share every edge between exactly two triangles (E = 3F/2), so these
+  // counts need no mesh traversal; the run's final report checks the mesh independently.
+  const auto v = static_cast<int64_t>(s.mesh->points.size());
+  const auto f = static_cast<int64_t>(s.mesh->faces.size());
+  return {{"vertices", v},
+          {"faces", f},
+          {"euler_characteristic", v - f / 2},
           {"cut_faces", r.cut_faces},
           {"intensity_placed_vertices", r.intensity_vertices}};
 }
@@ -201,10 +206,14 @@ Result run(const Input& input, const Params& params, const RunOptions& options,
     artifact.stage = stage.name;
     artifact.number = n + 1;
     const auto start = std::chrono::steady_clock::now();
+    const double cpu_start = cpu_seconds();
     nlohmann::json stats = stage.run(state, ctx, artifact);
-    StageReport report{stage.name,
-                       std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(),
-                       peak_rss_bytes(), std::move(stats)};
+    StageReport report;
+    report.name = stage.name;
+    report.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    report.cpu_seconds = cpu_seconds() - cpu_start;
+    report.peak_rss_bytes = peak_rss_bytes();
+    report.stats = std::move(stats);
     spdlog::info("{}: {:.3f} s", stage.name, report.seconds);
     if (callbacks.stage_finished) callbacks.stage_finished(report);
     if (callbacks.artifact) callbacks.artifact(artifact);
@@ -217,6 +226,7 @@ Result run(const Input& input, const Params& params, const RunOptions& options,
   for (const auto& s : result.stages)
     stage_list.push_back({{"name", s.name},
                           {"seconds", s.seconds},
+                          {"cpu_seconds", s.cpu_seconds},
                           {"peak_rss_bytes", s.peak_rss_bytes},
                           {"stats", s.stats}});
   result.report = {{"input", state.input_json},

@@ -33,7 +33,8 @@ struct Artifact {
 
 struct StageReport {
   std::string name;
-  double seconds = 0;
+  double seconds = 0;          // wall clock
+  double cpu_seconds = 0;      // process CPU time (all threads): comparable on a loaded machine
   int64_t peak_rss_bytes = 0;  // process peak RSS when the stage finished
   nlohmann::json stats;        // the stage's result statistics
 };
