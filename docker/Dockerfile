@@ -15,10 +15,14 @@ COPY scripts/install-deps /usr/local/lib/angiomesh/install-deps
 RUN /usr/local/lib/angiomesh/install-deps --runtime && rm -rf /var/lib/apt/lists/* \
  && useradd --system --uid 10001 --home-dir /var/lib/angiomesh --create-home angiomesh
 COPY --from=build /build/bin/angiomesh /build/bin/angiomesh-server /usr/local/bin/
+RUN mkdir -p /data && chown angiomesh /data
 USER angiomesh
-VOLUME ["/var/lib/angiomesh"]
+VOLUME ["/data"]
 EXPOSE 50051
+# The port accepts connections (the image ships no gRPC health probe; load balancers can use the
+# standard grpc.health.v1 service the server exposes).
 HEALTHCHECK --interval=30s --timeout=5s --start-period=10s \
-  CMD ["angiomesh", "list", "--server", "127.0.0.1:50051", "--json"]
-ENTRYPOINT ["angiomesh-server"]
-CMD ["--listen", "0.0.0.0:50051", "--data-dir", "/var/lib/angiomesh", "--insecure"]
+  CMD ["bash", "-c", "exec 3<>/dev/tcp/127.0.0.1/50051"]
+# Listening on 0.0.0.0 requires --tokens or TLS (see deploy/compose.yaml and docs/service.md).
+CMD ["angiomesh-server", "--listen", "0.0.0.0:50051", "--data-dir", "/data", \
+     "--tokens", "/run/secrets/angiomesh_tokens"]
