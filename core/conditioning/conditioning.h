@@ -1,0 +1,85 @@
+#pragma once
+// Stage 4: surface conditioning (paper §2.1, end): smoothing [17] and isotropic remeshing [18].
+//
+//   1. Taubin λ|μ smoothing (uniform Laplacian, λ = 0.5, μ = −0.53): a low-pass filter that,
+//      unlike plain Laplacian smoothing, does not shrink the surface, so thin vessels keep their
+//      radius while the marching-tetrahedra staircase is removed.
+//   2. Isotropic remeshing (Botsch & Kobbelt 2004, CGAL::Polygon_mesh_processing::
+//      isotropic_remeshing): split long / collapse short edges, flip to valence 6, tangential
+//      relaxation with projection back onto the smoothed surface, to `target_edge_length`.
+//   3. Checks: closed, 2-manifold, one component, genus 0 (mesh::report), and no more
+//      self-intersecting triangle pairs than the input had.
+//
+// Target edge length (mm), when Options::target_edge_length is unset ("auto"):
+//   voxel_size > 0 (the surface came from a volume): target = voxel_size (the mean spacing);
+//   otherwise (a surface file):                      target = the input's mean edge length.
+//
+// A triangle surface read from a file (STL, PLY, OBJ, OFF, VTP) enters through prepare_surface,
+// which caps open vessel ends and rejects what conditioning cannot repair safely.
+#include "angiomesh/mesh/mesh.h"
+#include "angiomesh/util/progress.h"
+
+#include <nlohmann/json_fwd.hpp>
+#include <cstdint>
+#include <optional>
+
+namespace angiomesh::conditioning {
+
+struct Options {
+  std::optional<double> target_edge_length;  // mm; nullopt = auto (see above)
+  double voxel_size = 0;           // mm, mean spacing of the source volume; 0 = unknown (surface)
+  int smoothing_iterations = 10;   // Taubin λ|μ pairs; 0 disables smoothing
+  double smoothing_lambda = 0.5;   // Taubin shrink step, (0, 1)
+  double smoothing_mu = -0.53;     // Taubin inflate step, < −λ
+  int remeshing_iterations = 3;    // isotropic remeshing rounds (split, collapse, flip, relax)
+  bool check_self_intersections = true;  // count intersecting triangle pairs before and after
+};
+
+struct Stats {
+  int64_t vertices_in = 0, faces_in = 0;
+  int64_t vertices_out = 0, faces_out = 0;
+  double target_edge_length = 0;   // mm, the value used
+  bool target_edge_length_automatic = false;
+  double mean_edge_length = 0;     // mm, of the output
+  double hausdorff_to_input = 0;   // one-sided: max over the output of the distance to the input
+  double hausdorff_from_input = 0; // one-sided: max over the input of the distance to the output
+  double hausdorff = 0;            // two-sided
+  double mean_distance = 0;        // mean distance of the output to the input, mm
+  int64_t self_intersections_in = -1;   // -1 when not checked
+  int64_t self_intersections_out = -1;
+  double seconds_smoothing = 0, seconds_remeshing = 0, seconds_checks = 0;
+  double seconds = 0;
+};
+
+struct Result {
+  TriMesh mesh;  // closed, 2-manifold, genus 0, oriented as the input
+  Stats stats;
+};
+
+// Throws InvalidInput (surface not a closed oriented 2-manifold sphere, bad options), Cancelled,
+// InternalError (smoothing/remeshing broke an invariant: genus, closedness, manifoldness, new
+// self-intersections; the message names it).
+Result run(const PolygonSoup& surface, const Options& options = {},
+           const StageContext& context = {});
+
+// Surface input: what prepare_surface did.
+struct SurfaceRepair {
+  PolygonSoup surface;          // closed, oriented triangle surface, genus 0
+  int64_t holes_filled = 0;     // open boundary loops capped
+  int64_t cap_faces = 0;        // triangles added by the caps
+  int64_t polygons_split = 0;   // non-triangles fan-triangulated
+  int64_t unreferenced_removed = 0;  // points no face used
+};
+
+// Validates and caps a surface read from a file, before run():
+//   - polygons are fan-triangulated, unreferenced points dropped;
+//   - every open boundary loop (a clipped vessel end) is capped by
+//     CGAL::Polygon_mesh_processing::triangulate_refine_and_fair_hole (minimum-area
+//     triangulation, refined to the loop's edge density, faired to a smooth dome);
+//   - non-manifold edges or vertices, inconsistent orientation, several components, genus > 0
+//     after capping, or no faces → InvalidInput naming the defect and its count.
+SurfaceRepair prepare_surface(const PolygonSoup& surface, const StageContext& context = {});
+
+nlohmann::json to_json(const Stats& stats);
+
+}  // namespace angiomesh::conditioning

@@ -1,0 +1,191 @@
+// The CGAL part of stage 5: coarse copy, mean curvature flow contraction, parent vertices
+// (steps 1-3 of core/skeleton/skeleton.h).
+#include "angiomesh/skeleton/skeleton_internal.h"
+
+#include "angiomesh/util/error.h"
+
+#include <CGAL/Exact_predicates_inexact_constructions_kernel.h>
+#include <CGAL/Mean_curvature_flow_skeletonization.h>
+#include <CGAL/Polygon_mesh_processing/measure.h>
+#include <CGAL/Polygon_mesh_processing/remesh.h>
+#include <CGAL/Surface_mesh.h>
+#include <CGAL/Surface_mesh_simplification/Policies/Edge_collapse/Count_stop_predicate.h>
+#include <CGAL/Surface_mesh_simplification/Policies/Edge_collapse/Edge_length_cost.h>
+#include <CGAL/Surface_mesh_simplification/Policies/Edge_collapse/Midpoint_placement.h>
+#include <CGAL/Surface_mesh_simplification/edge_collapse.h>
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <unordered_map>
+
+namespace angiomesh::skeleton::detail {
+namespace {
+
+namespace PMP = CGAL::Polygon_mesh_processing;
+using K = CGAL::Exact_predicates_inexact_constructions_kernel;
+using Point = K::Point_3;
+using SurfaceMesh = CGAL::Surface_mesh<Point>;
+using Skeletonization = CGAL::Mean_curvature_flow_skeletonization<SurfaceMesh>;
+using Clock = std::chrono::steady_clock;
+constexpr const char* kStage = "skeleton";
+
+double since(Clock::time_point start) {
+  return std::chrono::duration<double>(Clock::now() - start).count();
+}
+
+SurfaceMesh to_surface_mesh(const TriMesh& mesh) {
+  SurfaceMesh sm;
+  sm.reserve(SurfaceMesh::size_type(mesh.n_vertices()), SurfaceMesh::size_type(mesh.n_edges()),
+             SurfaceMesh::size_type(mesh.n_faces()));
+  for (auto v : mesh.vertices()) {
+    const auto& p = mesh.point(v);
+    sm.add_vertex(Point(p[0], p[1], p[2]));
+  }
+  for (auto f : mesh.faces()) {
+    std::vector<SurfaceMesh::Vertex_index> corners;
+    for (auto v : mesh.fv_range(f)) corners.emplace_back(SurfaceMesh::size_type(v.idx()));
+    if (corners.size() != 3) throw InvalidInput(kStage, "mesh has a non-triangle face");
+    if (sm.add_face(corners) == SurfaceMesh::null_face())
+      throw InvalidInput(kStage, "mesh is not a 2-manifold (a face could not be added)");
+  }
+  return sm;
+}
+
+// Nearest-point queries over the coarse vertices through a uniform grid of cell size h.
+class NearestVertex {
+ public:
+  NearestVertex(const SurfaceMesh& sm, double h) : sm_(sm), h_(h) {
+    for (auto v : sm.vertices()) cells_[key(cell(sm.point(v)))].push_back(v);
+  }
+  SurfaceMesh::Vertex_index operator()(const Point& p) const {
+    const auto c = cell(p);
+    SurfaceMesh::Vertex_index best;
+    double best_d = std::numeric_limits<double>::infinity();
+    for (int ring = 1; ring < 64; ++ring) {
+      for (int64_t i = c[0] - ring; i <= c[0] + ring; ++i)
+        for (int64_t j = c[1] - ring; j <= c[1] + ring; ++j)
+          for (int64_t k = c[2] - ring; k <= c[2] + ring; ++k) {
+            const auto it = cells_.find(key({i, j, k}));
+            if (it == cells_.end()) continue;
+            for (auto v : it->second) {
+              const double d = CGAL::squared_distance(p, sm_.point(v));
+              if (d < best_d) best_d = d, best = v;
+            }
+          }
+      // Every vertex within ring·h has been seen: the best is final once it is that close.
+      if (best_d <= (ring * h_) * (ring * h_)) return best;
+    }
+    return best;
+  }
+
+ private:
+  std::array<int64_t, 3> cell(const Point& p) const {
+    return {int64_t(std::floor(p.x() / h_)), int64_t(std::floor(p.y() / h_)),
+            int64_t(std::floor(p.z() / h_))};
+  }
+  static uint64_t key(const std::array<int64_t, 3>& c) {
+    return (uint64_t(c[0] & 0x1fffff) << 42) | (uint64_t(c[1] & 0x1fffff) << 21) |
+           uint64_t(c[2] & 0x1fffff);
+  }
+  const SurfaceMesh& sm_;
+  double h_;
+  std::unordered_map<uint64_t, std::vector<SurfaceMesh::Vertex_index>> cells_;
+};
+
+}  // namespace
+
+RawSkeleton contract(const TriMesh& mesh, const Options& o, const StageContext& context) {
+  RawSkeleton raw;
+  const SurfaceMesh full = to_surface_mesh(mesh);
+  if (!CGAL::is_closed(full)) throw InvalidInput(kStage, "mesh is not closed");
+
+  // 1. Coarse copy (see skeleton.h): shortest-edge-first collapses to the midpoint (CGAL checks
+  //    the link condition, so the topology survives; on the isotropic conditioned mesh this is
+  //    2x faster than Lindstrom-Turk at the same result for the skeleton) to max_contraction_vertices
+  //    vertices (3V edges), then one round of isotropic remeshing at the mean edge length of
+  //    equilateral triangles of that count, V ≈ 2A / (√3 L²), to even out the triangles for the
+  //    contraction's cotangent weights.
+  auto t = Clock::now();
+  SurfaceMesh coarse = full;
+  // The copy keeps at least a quarter of the vertices: a fixed count would erase the thin
+  // vessels of a large tree (the paper-scale phantom kept 31 of its 200 junctions at 7k).
+  const int64_t coarse_target = std::max<int64_t>(o.max_contraction_vertices,
+                                                  int64_t(full.number_of_vertices()) / 4);
+  const bool coarsen = int64_t(full.number_of_vertices()) > coarse_target;
+  double coarse_edge = 0;
+  if (coarsen) {
+    const double area = PMP::area(full);
+    coarse_edge = std::sqrt(2 * area / (std::sqrt(3.0) * double(coarse_target)));
+    namespace SMS = CGAL::Surface_mesh_simplification;
+    SMS::edge_collapse(coarse,
+                       SMS::Count_stop_predicate<SurfaceMesh>(std::size_t(3 * coarse_target)),
+                       CGAL::parameters::get_cost(SMS::Edge_length_cost<SurfaceMesh>())
+                           .get_placement(SMS::Midpoint_placement<SurfaceMesh>()));
+    coarse.collect_garbage();
+    PMP::isotropic_remeshing(faces(coarse), coarse_edge, coarse,
+                             PMP::parameters::number_of_iterations(1)
+                                 .number_of_relaxation_steps(1)
+                                 .protect_constraints(false));
+    coarse.collect_garbage();
+  }
+  raw.contraction_vertices = int64_t(coarse.number_of_vertices());
+  raw.seconds_coarsening = since(t);
+  context.cancel.throw_if_cancelled(kStage);
+  context.progress(0.1, "contracting");
+
+  // 2. Mean curvature flow contraction [19], one step at a time so cancellation is prompt.
+  t = Clock::now();
+  Skeletonization mcs(coarse);
+  mcs.set_max_iterations(std::size_t(o.max_iterations));
+  mcs.set_area_variation_factor(o.area_variation_factor);
+  mcs.set_quality_speed_tradeoff(o.quality_speed_tradeoff);
+  mcs.set_is_medially_centered(o.medially_centered);
+  mcs.set_medially_centered_speed_tradeoff(o.medially_centered_speed_tradeoff);
+  const double area0 = PMP::area(coarse);
+  double last_area = 0;
+  for (raw.iterations = 0; raw.iterations < o.max_iterations;) {
+    context.cancel.throw_if_cancelled(kStage);
+    mcs.contract();
+    ++raw.iterations;
+    const double area = PMP::area(mcs.meso_skeleton());
+    if (std::abs(last_area - area) / area0 < o.area_variation_factor) break;
+    last_area = area;
+    context.progress(0.1 + 0.7 * raw.iterations / o.max_iterations, "contracting");
+  }
+  Skeletonization::Skeleton graph;
+  mcs.convert_to_skeleton(graph);
+  raw.seconds_contraction = since(t);
+
+  // 3. Parent vertices on the full mesh.
+  const size_t n = boost::num_vertices(graph);
+  raw.positions.resize(n);
+  raw.parents.resize(n);
+  std::vector<int32_t> node_of_coarse(coarse.number_of_vertices(), -1);
+  for (size_t i = 0; i < n; ++i) {
+    const Point& p = graph[i].point;
+    raw.positions[i] = Eigen::Vector3d(p.x(), p.y(), p.z());
+    for (auto v : graph[i].vertices) node_of_coarse[size_t(v)] = int32_t(i);
+  }
+  for (auto e : CGAL::make_range(boost::edges(graph)))
+    raw.edges.emplace_back(int32_t(boost::source(e, graph)), int32_t(boost::target(e, graph)));
+  if (!coarsen) {
+    for (auto v : full.vertices())
+      if (node_of_coarse[size_t(v)] >= 0) raw.parents[size_t(node_of_coarse[size_t(v)])].push_back(int32_t(v));
+  } else {
+    const NearestVertex nearest(coarse, coarse_edge);
+    for (auto v : full.vertices()) {
+      const auto c = nearest(full.point(v));
+      if (c == SurfaceMesh::null_vertex() || node_of_coarse[size_t(c)] < 0) continue;
+      raw.parents[size_t(node_of_coarse[size_t(c)])].push_back(int32_t(v));
+    }
+  }
+  spdlog::debug("skeleton: contracted {} vertices in {} steps ({:.2f} s), {} nodes, {} edges",
+                raw.contraction_vertices, raw.iterations, raw.seconds_contraction, n,
+                raw.edges.size());
+  return raw;
+}
+
+}  // namespace angiomesh::skeleton::detail

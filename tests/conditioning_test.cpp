@@ -1,0 +1,243 @@
+// Stage 4: smoothing, isotropic remeshing and surface input (core/conditioning/conditioning.h).
+#include "angiomesh/conditioning/conditioning.h"
+#include "angiomesh/isosurface/isosurface.h"
+#include "angiomesh/levelset/levelset.h"
+#include "angiomesh/mesh/io.h"
+#include "angiomesh/mesh/report.h"
+#include "angiomesh/phantom/phantom.h"
+#include "angiomesh/util/error.h"
+#include "angiomesh/volume/io.h"
+#include "support/test_support.h"
+
+#include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
+#include <cmath>
+#include <numbers>
+
+namespace angiomesh {
+namespace {
+
+struct PhantomSurface {
+  phantom::Phantom phantom;
+  PolygonSoup surface;
+  double voxel = 0;
+};
+
+PhantomSurface phantom_surface(phantom::Preset preset) {
+  phantom::Options o;
+  o.preset = preset;
+  PhantomSurface s{phantom::generate(o), {}, 0};
+  volume::normalize(s.phantom.volume);
+  const auto ls = levelset::run(s.phantom.volume, {levelset::automatic_seed(s.phantom.volume)});
+  s.surface = isosurface::run(s.phantom.volume, ls).mesh;
+  s.voxel = s.phantom.volume.spacing.mean();
+  return s;
+}
+
+// The tree phantom's isosurface and its conditioning with the automatic target, computed once.
+struct TreeCase {
+  PhantomSurface input = phantom_surface(phantom::Preset::kTree);
+  conditioning::Result result = [this] {
+    conditioning::Options o;
+    o.voxel_size = input.voxel;
+    return conditioning::run(input.surface, o);
+  }();
+  PolygonSoup output = mesh::to_soup(result.mesh);
+};
+const TreeCase& tree_case() {
+  static const TreeCase c;
+  return c;
+}
+
+double mean_edge(const PolygonSoup& s) {
+  double sum = 0;
+  int64_t n = 0;
+  for (const auto& f : s.faces)
+    for (size_t c = 0; c < f.size(); ++c, ++n)
+      sum += (s.points[size_t(f[c])] - s.points[size_t(f[(c + 1) % f.size()])]).norm();
+  return sum / double(n);
+}
+
+// A triangulated torus (genus 1), major radius R, minor radius r.
+PolygonSoup torus(double R = 10, double r = 3, int nu = 32, int nv = 16) {
+  PolygonSoup s;
+  for (int i = 0; i < nu; ++i)
+    for (int j = 0; j < nv; ++j) {
+      const double u = 2 * std::numbers::pi * i / nu, v = 2 * std::numbers::pi * j / nv;
+      s.points.emplace_back((R + r * std::cos(v)) * std::cos(u), (R + r * std::cos(v)) * std::sin(u),
+                            r * std::sin(v));
+    }
+  auto id = [&](int i, int j) { return int32_t(((i + nu) % nu) * nv + (j + nv) % nv); };
+  for (int i = 0; i < nu; ++i)
+    for (int j = 0; j < nv; ++j) {
+      s.faces.push_back({id(i, j), id(i + 1, j), id(i + 1, j + 1)});
+      s.faces.push_back({id(i, j), id(i + 1, j + 1), id(i, j + 1)});
+    }
+  return s;
+}
+
+// An octahedron-based sphere (subdivided and projected), centre c, radius r.
+PolygonSoup sphere(const Eigen::Vector3d& c, double r) {
+  PolygonSoup s;
+  s.points = {{1, 0, 0}, {-1, 0, 0}, {0, 1, 0}, {0, -1, 0}, {0, 0, 1}, {0, 0, -1}};
+  s.faces = {{0, 2, 4}, {2, 1, 4}, {1, 3, 4}, {3, 0, 4}, {2, 0, 5}, {1, 2, 5}, {3, 1, 5}, {0, 3, 5}};
+  for (int level = 0; level < 3; ++level) {
+    std::map<std::pair<int32_t, int32_t>, int32_t> mid;
+    auto midpoint = [&](int32_t a, int32_t b) {
+      const auto key = std::minmax(a, b);
+      auto [it, fresh] = mid.try_emplace(key, int32_t(s.points.size()));
+      if (fresh) s.points.push_back((s.points[size_t(a)] + s.points[size_t(b)]).normalized());
+      return it->second;
+    };
+    std::vector<std::vector<int32_t>> faces;
+    for (const auto& f : s.faces) {
+      const int32_t ab = midpoint(f[0], f[1]), bc = midpoint(f[1], f[2]), ca = midpoint(f[2], f[0]);
+      faces.push_back({f[0], ab, ca});
+      faces.push_back({ab, f[1], bc});
+      faces.push_back({ca, bc, f[2]});
+      faces.push_back({ab, bc, ca});
+    }
+    s.faces = std::move(faces);
+  }
+  for (auto& p : s.points) p = c + r * p;
+  return s;
+}
+
+std::string invalid_input_message(const std::function<void()>& f) {
+  try {
+    f();
+  } catch (const InvalidInput& e) {
+    return e.message();
+  }
+  return "(no InvalidInput thrown)";
+}
+
+TEST(ConditioningTest, KeepsAClosedManifoldGenusZeroSurfaceOnAPhantomIsosurface) {
+  const auto& c = tree_case();
+  mesh::ReportOptions ro;
+  ro.self_intersections = false;
+  const auto r = mesh::report(c.output, nullptr, ro);
+  EXPECT_TRUE(r.closed) << "closed";
+  EXPECT_TRUE(r.manifold) << "2-manifold";
+  EXPECT_TRUE(r.oriented) << "consistently oriented";
+  EXPECT_EQ(r.components, 1) << "one component";
+  ASSERT_TRUE(r.genus.has_value());
+  EXPECT_EQ(*r.genus, 0) << "genus 0";
+  EXPECT_EQ(r.degenerate_faces, 0) << "no degenerate face";
+}
+
+TEST(ConditioningTest, IntroducesNoSelfIntersections) {
+  const auto& c = tree_case();
+  ASSERT_GE(c.result.stats.self_intersections_in, 0) << "checked on the input";
+  EXPECT_LE(c.result.stats.self_intersections_out, c.result.stats.self_intersections_in)
+      << "no new intersecting triangle pairs";
+  // Independently of the stage's own count: the mesh report's CGAL test.
+  EXPECT_EQ(mesh::report(c.output).self_intersections, 0) << "the output has none";
+}
+
+TEST(ConditioningTest, ReportsADistanceToItsInputBelowAVoxel) {
+  const auto& c = tree_case();
+  const auto& s = c.result.stats;
+  const auto d = mesh::distance(c.output, c.input.surface);
+  EXPECT_NEAR(s.mean_distance, d.mean_to_ref, 1e-9) << "reported mean distance is mesh::distance";
+  EXPECT_NEAR(s.hausdorff, d.hausdorff, 1e-9) << "reported two-sided Hausdorff";
+  EXPECT_GT(s.hausdorff, 0) << "the surface did move";
+  EXPECT_LT(s.mean_distance, c.input.voxel) << "mean distance to the input below one voxel";
+  EXPECT_LT(s.hausdorff, 3 * c.input.voxel) << "Hausdorff distance below three voxels";
+  // And against the analytic surface: smoothing removes staircase, it does not shrink vessels.
+  double sum = 0, signed_sum = 0;
+  for (const auto& p : c.output.points) {
+    sum += std::abs(c.input.phantom.truth.phi(p));
+    signed_sum += c.input.phantom.truth.phi(p);
+  }
+  const double n = double(c.output.points.size());
+  EXPECT_LT(sum / n, 0.5 * c.input.voxel) << "mean |phi| of the output vertices, mm";
+  EXPECT_LT(std::abs(signed_sum / n), 0.25 * c.input.voxel) << "no shrinking or inflation bias";
+}
+
+TEST(ConditioningTest, UsesTheVoxelSizeAsAutomaticTargetAndMeetsIt) {
+  const auto& c = tree_case();
+  EXPECT_TRUE(c.result.stats.target_edge_length_automatic);
+  EXPECT_DOUBLE_EQ(c.result.stats.target_edge_length, c.input.voxel) << "auto = voxel size";
+  EXPECT_NEAR(mean_edge(c.output), c.input.voxel, 0.2 * c.input.voxel) << "mean edge within 20 %";
+  EXPECT_EQ(c.result.stats.vertices_out, int64_t(c.output.points.size()));
+}
+
+TEST(ConditioningTest, RespectsAnExplicitTargetEdgeLength) {
+  const auto& c = tree_case();
+  for (double target : {0.6, 0.9}) {
+    conditioning::Options o;
+    o.target_edge_length = target;
+    o.check_self_intersections = false;
+    const auto r = conditioning::run(c.input.surface, o);
+    EXPECT_FALSE(r.stats.target_edge_length_automatic);
+    EXPECT_NEAR(mean_edge(mesh::to_soup(r.mesh)), target, 0.2 * target)
+        << "mean edge within 20 % of " << target << " mm";
+  }
+}
+
+TEST(ConditioningTest, RejectsATorusNamingTheGenus) {
+  const auto msg = invalid_input_message([] { conditioning::prepare_surface(torus()); });
+  EXPECT_NE(msg.find("genus 1"), std::string::npos) << msg;
+  const auto run_msg = invalid_input_message([] { conditioning::run(torus()); });
+  EXPECT_NE(run_msg.find("genus 1"), std::string::npos) << run_msg;
+}
+
+TEST(ConditioningTest, RejectsTwoComponentsNamingThem) {
+  PolygonSoup two = sphere({0, 0, 0}, 3);
+  const PolygonSoup other = sphere({10, 0, 0}, 3);
+  const int32_t offset = int32_t(two.points.size());
+  two.points.insert(two.points.end(), other.points.begin(), other.points.end());
+  for (auto f : other.faces) {
+    for (auto& v : f) v += offset;
+    two.faces.push_back(f);
+  }
+  const auto msg = invalid_input_message([&] { conditioning::prepare_surface(two); });
+  EXPECT_NE(msg.find("2 components"), std::string::npos) << msg;
+}
+
+TEST(ConditioningTest, RejectsANonManifoldSurface) {
+  // Two spheres glued at one vertex: a non-manifold vertex.
+  PolygonSoup s = sphere({0, 0, 0}, 3);
+  const PolygonSoup other = sphere({6, 0, 0}, 3);  // its point (-1,0,0)·3 + c touches (3,0,0)
+  const int32_t offset = int32_t(s.points.size());
+  std::vector<int32_t> map(other.points.size());
+  for (size_t i = 0; i < other.points.size(); ++i) {
+    map[i] = (other.points[i] - Eigen::Vector3d(3, 0, 0)).norm() < 1e-9
+                 ? 0  // s.points[0] is (3,0,0)
+                 : offset + int32_t(i);
+  }
+  s.points.insert(s.points.end(), other.points.begin(), other.points.end());
+  for (auto f : other.faces) {
+    for (auto& v : f) v = map[size_t(v)];
+    s.faces.push_back(f);
+  }
+  const auto msg = invalid_input_message([&] { conditioning::prepare_surface(s); });
+  EXPECT_NE(msg.find("non-manifold"), std::string::npos) << msg;
+}
+
+TEST(ConditioningTest, CapsTheThreeOpenEndsOfTheAortaStl) {
+  ANGIOMESH_REQUIRE_SHARED_DATA(data);
+  const auto open = mesh::read(data / "vmtk-aorta-mra" / "aorta-surface-open-ends.stl");
+  mesh::ReportOptions ro;
+  ro.self_intersections = false;
+  ASSERT_EQ(mesh::report(open, nullptr, ro).boundary_loops, 3) << "the file has three open ends";
+  const auto repair = conditioning::prepare_surface(open);
+  EXPECT_EQ(repair.holes_filled, 3) << "inlet and two outlets capped";
+  const auto r = mesh::report(repair.surface, nullptr, ro);
+  EXPECT_TRUE(r.closed && r.manifold && r.oriented) << "capped surface is a closed 2-manifold";
+  ASSERT_TRUE(r.genus.has_value());
+  EXPECT_EQ(*r.genus, 0);
+  EXPECT_EQ(r.components, 1);
+  // The caps stay near the open ends: the capped surface is within a few mm of the open one.
+  const auto d = mesh::distance(repair.surface, open);
+  EXPECT_LT(d.hausdorff_to_ref, 10.0) << "caps bulge less than 10 mm beyond the cut";
+  const auto conditioned = conditioning::run(repair.surface);
+  EXPECT_TRUE(mesh::report(mesh::to_soup(conditioned.mesh), nullptr, ro).closed);
+  EXPECT_LT(conditioned.stats.mean_distance, 0.5) << "mm";
+  std::cout << "aorta open ends: " << repair.cap_faces << " cap faces, conditioned "
+            << nlohmann::json(conditioning::to_json(conditioned.stats)).dump() << "\n";
+}
+
+}  // namespace
+}  // namespace angiomesh
