@@ -35,17 +35,21 @@ TEST(LevelsetDataTest, AortaFromVmtkSeedIsASphereCloseToVmtksSurface) {
                                         {{pipeline::Seed::Kind::kVoxel, {71, 213, 16}}});
   ASSERT_TRUE(result.mesh);
   expect_sphere(*result.mesh, "aorta");
-  // VMTK's surface is in a frame with origin +|Offset| and no direction matrix (SOURCE.txt):
-  // (x, y, z)_vtp = (−x, −y, z)_LPS.
-  auto vmtk = mesh::read(data / "vmtk-aorta-mra/aorta-surface.vtp");
+  // VMTK's surfaces are in a frame with origin +|Offset| and no direction matrix (SOURCE.txt):
+  // (x, y, z)_vtk = (−x, −y, z)_LPS. We compare its vessel wall (aorta-surface-open-ends.stl, the
+  // closed aorta-surface.vtp without its end caps): the caps cut across the lumen where VMTK's level
+  // set stopped, while our surface continues along the vessels, so cap points lie up to a radius
+  // inside ours and say nothing about accuracy.
+  auto vmtk = mesh::read(data / "vmtk-aorta-mra/aorta-surface-open-ends.stl");
   for (auto& p : vmtk.points) p = Eigen::Vector3d(-p.x(), -p.y(), p.z());
   const auto d = mesh::distance(vmtk, *result.mesh);
   RecordProperty("vmtk_to_ours_hausdorff_mm", std::to_string(d.hausdorff_to_ref));
   RecordProperty("vmtk_to_ours_mean_mm", std::to_string(d.mean_to_ref));
-  std::printf("aorta: VMTK surface -> ours: mean %.3f mm, max %.3f mm\n", d.mean_to_ref,
+  std::printf("aorta: VMTK vessel wall -> ours: mean %.3f mm, max %.3f mm\n", d.mean_to_ref,
               d.hausdorff_to_ref);
-  EXPECT_LT(d.mean_to_ref, 1.0) << "VMTK's surface lies on ours (mean, mm)";
-  EXPECT_LT(d.hausdorff_to_ref, 4.0) << "VMTK's surface lies on ours (max, mm)";
+  // Measured: mean 0.63 mm, max 2.1 mm (voxels are 0.88 x 0.88 x 1.5 mm).
+  EXPECT_LT(d.mean_to_ref, 1.0) << "VMTK's vessel wall lies on ours (mean, mm)";
+  EXPECT_LT(d.hausdorff_to_ref, 3.0) << "VMTK's vessel wall lies on ours (max, mm)";
 }
 
 TEST(LevelsetDataTest, AutomaticSeedGivesASphereOnEveryRealVolume) {
