@@ -43,18 +43,6 @@ v1::JobEvent finished_event(const JobRecord& job) {
   return e;
 }
 
-std::string error_code_name(ErrorCode code) {
-  switch (code) {
-    case ErrorCode::kInvalidInput: return "INVALID_INPUT";
-    case ErrorCode::kNotFound: return "NOT_FOUND";
-    case ErrorCode::kResourceExhausted: return "RESOURCE_EXHAUSTED";
-    case ErrorCode::kCancelled: return "CANCELLED";
-    case ErrorCode::kFailedPrecondition: return "FAILED_PRECONDITION";
-    case ErrorCode::kInternal: return "INTERNAL";
-  }
-  return "INTERNAL";
-}
-
 pipeline::Seed to_seed(const v1::Seed& s) {
   pipeline::Seed seed;
   seed.kind = s.frame() == v1::Seed::PHYSICAL_MM ? pipeline::Seed::Kind::kPhysical
@@ -572,7 +560,7 @@ void JobQueue::run_job(JobRecord job, const std::shared_ptr<Running>& running) {
   } catch (const Error& e) {
     job.error_stage = e.stage();
     job.error_message = e.message();
-    job.error_code = error_code_name(e.code());
+    job.error_code = std::string(angiomesh::to_string(e.code()));
     job.state = JobState::kFailed;
     if (e.code() == ErrorCode::kCancelled || running->token.cancelled()) {
       switch (running->reason.load()) {
