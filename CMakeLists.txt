@@ -33,7 +33,7 @@ include(AngiomeshWarnings)
 include(AngiomeshDependencies)
 
 add_subdirectory(core)
-if(ANGIOMESH_BUILD_SERVER AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/server/CMakeLists.txt)
+if(ANGIOMESH_BUILD_SERVER)
   add_subdirectory(proto)
   add_subdirectory(server)
 endif()

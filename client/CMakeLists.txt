@@ -1,13 +1,9 @@
-set(ANGIOMESH_CLIENT_SOURCES main.cpp progress_display.cpp)
-foreach(f volume_commands.cpp phantom_command.cpp mesh_commands.cpp run_command.cpp)
-  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${f})
-    list(APPEND ANGIOMESH_CLIENT_SOURCES ${f})
-  endif()
-endforeach()
-add_executable(angiomesh ${ANGIOMESH_CLIENT_SOURCES})
+add_executable(angiomesh
+  main.cpp progress_display.cpp volume_commands.cpp phantom_command.cpp mesh_commands.cpp
+  run_command.cpp)
 target_link_libraries(angiomesh PRIVATE angiomesh::core CLI11::CLI11)
 angiomesh_target(angiomesh)
-if(TARGET angiomesh_proto AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/remote_commands.cpp)
+if(TARGET angiomesh_proto)
   target_sources(angiomesh PRIVATE remote_commands.cpp)
   target_link_libraries(angiomesh PRIVATE angiomesh::proto)
 else()
