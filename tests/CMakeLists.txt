@@ -8,7 +8,8 @@ target_include_directories(angiomesh_test_support PUBLIC ${CMAKE_CURRENT_SOURCE_
 target_link_libraries(angiomesh_test_support PUBLIC angiomesh::core GTest::gtest)
 target_compile_definitions(angiomesh_test_support PUBLIC
   ANGIOMESH_SHARED_DATA="${ANGIOMESH_SHARED_DATA}"
-  ANGIOMESH_BIN_DIR="${CMAKE_RUNTIME_OUTPUT_DIRECTORY}")
+  ANGIOMESH_BIN_DIR="${CMAKE_RUNTIME_OUTPUT_DIRECTORY}"
+  ANGIOMESH_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 angiomesh_target(angiomesh_test_support)
 
 # angiomesh_test(<name> [LABELS …] [LIBS …]): tests/<name>.cpp, discovered per TEST().

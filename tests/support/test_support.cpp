@@ -35,6 +35,8 @@ std::optional<std::filesystem::path> shared_data() {
 
 std::filesystem::path bin_dir() { return ANGIOMESH_BIN_DIR; }
 
+std::filesystem::path source_dir() { return ANGIOMESH_SOURCE_DIR; }
+
 CommandResult run_command(const std::string& command_line) {
   CommandResult result;
   FILE* pipe = popen((command_line + " 2>&1").c_str(), "r");

@@ -24,6 +24,8 @@ class TempDir {
 std::optional<std::filesystem::path> shared_data();
 // The folder with the project's executables (<build>/bin).
 std::filesystem::path bin_dir();
+// The repository's root folder (for scripts/ and proto/).
+std::filesystem::path source_dir();
 
 struct CommandResult {
   int exit_code = -1;
