@@ -8,6 +8,7 @@
 #include "commands.h"
 #include "progress_display.h"
 
+#include "angiomesh/pipeline/params.h"
 #include "angiomesh/phantom/phantom.h"
 #include "angiomesh/util/error.h"
 
@@ -489,17 +490,16 @@ struct SubmitArgs {
   double retry_s = 60;
 };
 
+// The same seed syntax and checks as `run` (pipeline::parse_seed), as a proto seed.
 v1::Seed parse_seed(const std::string& text, v1::Seed::Frame frame) {
-  double x, y, z;
-  char c1, c2;
-  std::istringstream in(text);
-  if (!(in >> x >> c1 >> y >> c2 >> z) || c1 != ',' || c2 != ',')
-    throw Exit{kBadInput, "seed '" + text + "' is not x,y,z"};
+  const auto seed = pipeline::parse_seed(text, frame == v1::Seed::VOXEL
+                                                   ? pipeline::Seed::Kind::kVoxel
+                                                   : pipeline::Seed::Kind::kPhysical);
   v1::Seed s;
   s.set_frame(frame);
-  s.set_x(x);
-  s.set_y(y);
-  s.set_z(z);
+  s.set_x(seed.value.x());
+  s.set_y(seed.value.y());
+  s.set_z(seed.value.z());
   return s;
 }
 

@@ -223,7 +223,10 @@ TEST(ServerE2E, CancelStopsTheRunningStageWithinASecond) {
   Server server(tmp / "data", {"--workers", "1"});
   const std::string id = submit_id(server, kSlowInput);
   ASSERT_EQ(wait_state(server, id, {"RUNNING", "SUCCEEDED", "FAILED"}), "RUNNING");
-  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  // Cancel inside a running stage (the level set), not while the previous stage's artifact is
+  // being written to disk.
+  for (int n = 0; n < 400 && status(server, id).value("current_stage", "") != "levelset"; ++n)
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
   const auto now_ms = [] {
     return std::chrono::duration_cast<std::chrono::milliseconds>(
                std::chrono::system_clock::now().time_since_epoch())

@@ -436,7 +436,8 @@ std::vector<Eigen::Vector3i> validate_seeds(const Volume& v,
   return seeds;
 }
 
-Eigen::Vector3i automatic_seed(const Volume& v, const Options& options) {
+Eigen::Vector3i automatic_seed(const Volume& v, const Options& options,
+                               const StageContext& context) {
   const auto& d = v.dims;
   const int64_t count = v.voxel_count();
   const std::array<int64_t, 3> stride{1, d[0], d[0] * d[1]};
@@ -452,7 +453,8 @@ Eigen::Vector3i automatic_seed(const Volume& v, const Options& options) {
   };
   // One pass: flood-fill every bright 6-connected component (away from the border), remembering
   // its size and its voxel with the largest 3×3×3 sum (ties: lowest index).
-  for (int64_t k = 1; k < d[2] - 1; ++k)
+  for (int64_t k = 1; k < d[2] - 1; ++k) {
+    context.cancel.throw_if_cancelled(kStage);
     for (int64_t j = 1; j < d[1] - 1; ++j)
       for (int64_t start = v.index(1, j, k), end = v.index(d[0] - 1, j, k); start < end; ++start) {
         if (visited[start] || v.data[start] < options.iso_intensity) continue;
@@ -485,6 +487,7 @@ Eigen::Vector3i automatic_seed(const Volume& v, const Options& options) {
           best_seed = seed;
         }
       }
+  }
   if (best_seed < 0)
     throw InvalidInput(kStage, "no vessel found: no voxel away from the border reaches the "
                                "normalised intensity " + std::to_string(options.iso_intensity));

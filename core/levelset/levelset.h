@@ -72,7 +72,8 @@ std::vector<Eigen::Vector3i> validate_seeds(const Volume& normalized,
 // the one-voxel border) is taken as
 // the main vessel tree; the seed is its voxel with the largest 3×3×3 intensity sum (ties: lowest
 // index). Throws InvalidInput("no vessel found") when no voxel reaches iso_intensity.
-Eigen::Vector3i automatic_seed(const Volume& normalized, const Options& options = {});
+Eigen::Vector3i automatic_seed(const Volume& normalized, const Options& options = {},
+                               const StageContext& context = {});
 
 // Runs the march. `normalized` holds intensities in [0,1]. With options.level unset the level is
 // chosen on the growth curve: the march records, in conquest order, how many bright (f >= iso)

@@ -98,7 +98,7 @@ nlohmann::json run_levelset(State& s, const StageContext& ctx, Artifact& artifac
   std::string seed_rule = "given";
   if (s.params.seeds.empty()) {
     ctx.progress(0, "finding a seed");
-    seeds.push_back(levelset::automatic_seed(*s.volume, o));
+    seeds.push_back(levelset::automatic_seed(*s.volume, o, ctx));
     seed_rule = "automatic";
   } else {
     std::vector<Eigen::Vector3d> coordinates;
