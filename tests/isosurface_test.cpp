@@ -5,6 +5,7 @@
 #include "angiomesh/phantom/phantom.h"
 #include "angiomesh/util/error.h"
 #include "angiomesh/volume/io.h"
+#include "support/test_support.h"
 
 #include <gtest/gtest.h>
 #include <Eigen/Geometry>
@@ -49,14 +50,7 @@ Surface thresholded(const Volume& v, double iso = 0.5) {
   return extract(v, ls);
 }
 
-phantom::Phantom normalized_phantom(phantom::Preset preset, double noise = 0) {
-  phantom::Options o;
-  o.preset = preset;
-  o.noise_sigma = noise;
-  auto p = phantom::generate(o);
-  volume::normalize(p.volume);
-  return p;
-}
+using testing::normalized_phantom;
 
 double signed_volume(const PolygonSoup& s) {
   double v = 0;

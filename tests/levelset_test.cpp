@@ -33,14 +33,7 @@ Volume torus_volume(double R = 8, double r = 2.5, double spacing = 0.5) {
   return v;
 }
 
-phantom::Phantom normalized_phantom(phantom::Preset preset, double noise = 0) {
-  phantom::Options o;
-  o.preset = preset;
-  o.noise_sigma = noise;
-  auto p = phantom::generate(o);
-  volume::normalize(p.volume);
-  return p;
-}
+using testing::normalized_phantom;
 
 TEST(LevelsetTest, HasTheFourteenFreudenthalNeighbours) {
   const auto& offsets = levelset::neighbour_offsets();

@@ -229,14 +229,7 @@ std::string write_off(const PolygonSoup& soup) {
       out += k < 2 ? ' ' : '\n';
     }
   }
-  for (const auto& f : soup.faces) {
-    append_number(out, static_cast<int64_t>(f.size()));
-    for (const int32_t v : f) {
-      out += ' ';
-      append_number(out, int64_t{v});
-    }
-    out += '\n';
-  }
+  append_face_lines(out, soup);
   return out;
 }
 

@@ -56,6 +56,18 @@ inline void append_number(std::string& out, int64_t v) {
   out.append(buffer, r.ptr);
 }
 
+// One "n v0 v1 … v(n-1)" line per face, the face list of OFF and legacy VTK.
+inline void append_face_lines(std::string& out, const PolygonSoup& soup) {
+  for (const auto& f : soup.faces) {
+    append_number(out, static_cast<int64_t>(f.size()));
+    for (const int32_t v : f) {
+      out += ' ';
+      append_number(out, int64_t{v});
+    }
+    out += '\n';
+  }
+}
+
 template <typename T>
 void append_binary(std::string& out, T value) {
   static_assert(std::is_trivially_copyable_v<T>);

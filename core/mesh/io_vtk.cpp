@@ -291,14 +291,7 @@ std::string write_vtk(const PolygonSoup& soup) {
   out += ' ';
   append_number(out, size);
   out += '\n';
-  for (const auto& f : soup.faces) {
-    append_number(out, static_cast<int64_t>(f.size()));
-    for (const int32_t v : f) {
-      out += ' ';
-      append_number(out, int64_t{v});
-    }
-    out += '\n';
-  }
+  append_face_lines(out, soup);
   if (!soup.face_ints.empty()) {
     out += "CELL_DATA " + std::to_string(soup.faces.size()) + "\n";
     for (const auto& [name, values] : soup.face_ints) {

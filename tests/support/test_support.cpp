@@ -1,5 +1,7 @@
 #include "support/test_support.h"
 
+#include "angiomesh/volume/io.h"
+
 #include <array>
 #include <cstdio>
 #include <cstdlib>
@@ -36,6 +38,15 @@ std::optional<std::filesystem::path> shared_data() {
 std::filesystem::path bin_dir() { return ANGIOMESH_BIN_DIR; }
 
 std::filesystem::path source_dir() { return ANGIOMESH_SOURCE_DIR; }
+
+phantom::Phantom normalized_phantom(phantom::Preset preset, double noise) {
+  phantom::Options o;
+  o.preset = preset;
+  o.noise_sigma = noise;
+  auto p = phantom::generate(o);
+  volume::normalize(p.volume);
+  return p;
+}
 
 CommandResult run_command(const std::string& command_line) {
   CommandResult result;

@@ -1,5 +1,7 @@
 #pragma once
 // Helpers shared by the test suites: temporary folders, the shared data folder, running binaries.
+#include "angiomesh/phantom/phantom.h"
+
 #include <filesystem>
 #include <optional>
 #include <string>
@@ -26,6 +28,9 @@ std::optional<std::filesystem::path> shared_data();
 std::filesystem::path bin_dir();
 // The repository's root folder (for scripts/ and proto/).
 std::filesystem::path source_dir();
+
+// A phantom whose volume is normalised to [0,1] as stage 1 does (percentile window).
+phantom::Phantom normalized_phantom(phantom::Preset preset, double noise = 0);
 
 struct CommandResult {
   int exit_code = -1;
