@@ -1,3 +1,4 @@
 angiomesh_module(pipeline
   SOURCES params.cpp pipeline.cpp
-  DEPS angiomesh::volume angiomesh::levelset angiomesh::isosurface angiomesh::mesh)
+  DEPS angiomesh::volume angiomesh::levelset angiomesh::isosurface angiomesh::mesh
+       angiomesh::conditioning angiomesh::skeleton)

@@ -1,8 +1,11 @@
 #include "angiomesh/pipeline/pipeline.h"
 
+#include "angiomesh/conditioning/conditioning.h"
 #include "angiomesh/isosurface/isosurface.h"
 #include "angiomesh/levelset/levelset.h"
+#include "angiomesh/mesh/io.h"
 #include "angiomesh/mesh/report.h"
+#include "angiomesh/skeleton/skeleton.h"
 #include "angiomesh/util/error.h"
 #include "angiomesh/volume/io.h"
 
@@ -31,12 +34,16 @@ nlohmann::json vec3(const Eigen::Vector3d& v) { return {v.x(), v.y(), v.z()}; }
 
 // Everything the stages hand to each other within one run.
 struct State {
+  State(const Input& i, const Params& p) : input(i), params(p) {}
   const Input& input;
   const Params& params;
   std::shared_ptr<Volume> volume;  // normalised to [0,1]
   levelset::Options levelset_options;
   levelset::Result levelset;
-  std::shared_ptr<PolygonSoup> mesh;
+  std::shared_ptr<PolygonSoup> mesh;  // the latest mesh artifact (the run's result mesh)
+  double voxel_size = 0;              // mean spacing of the volume; 0 for a surface input
+  TriMesh conditioned;                // stage 4 output, the reference of later distances
+  skeleton::Skeleton skeleton;
   nlohmann::json input_json;
 };
 
@@ -75,6 +82,7 @@ nlohmann::json run_volume(State& s, const StageContext& ctx, Artifact& artifact)
   }
   const auto window = volume::normalize(v, n);
   s.volume = std::make_shared<Volume>(std::move(v));
+  s.voxel_size = s.volume->spacing.mean();
   s.input_json = {{"path", s.input.path.string()},
                   {"format", info.format},
                   {"dims", {s.volume->dims[0], s.volume->dims[1], s.volume->dims[2]}},
@@ -150,13 +158,64 @@ nlohmann::json run_isosurface(State& s, const StageContext& ctx, Artifact& artif
           {"intensity_placed_vertices", r.intensity_vertices}};
 }
 
+// Stage 4. A surface input starts here: it is capped and checked by prepare_surface first.
+nlohmann::json run_conditioning(State& s, const StageContext& ctx, Artifact& artifact) {
+  nlohmann::json repair_json;
+  if (!s.mesh) {
+    ctx.progress(0, "reading the surface");
+    auto repair = conditioning::prepare_surface(mesh::read(s.input.path), ctx);
+    repair_json = {{"holes_filled", repair.holes_filled},
+                   {"cap_faces", repair.cap_faces},
+                   {"polygons_split", repair.polygons_split},
+                   {"unreferenced_removed", repair.unreferenced_removed}};
+    s.input_json = {{"path", s.input.path.string()},
+                    {"format", "surface"},
+                    {"vertices", repair.surface.points.size()},
+                    {"faces", repair.surface.faces.size()}};
+    s.mesh = std::make_shared<PolygonSoup>(std::move(repair.surface));
+  }
+  conditioning::Options o;
+  o.target_edge_length = s.params.target_edge_length;
+  o.voxel_size = s.voxel_size;
+  o.smoothing_iterations = s.params.smoothing_iterations;
+  auto r = conditioning::run(*s.mesh, o, ctx);
+  s.conditioned = std::move(r.mesh);
+  s.mesh = std::make_shared<PolygonSoup>(mesh::to_soup(s.conditioned));
+  artifact.kind = Artifact::Kind::kMesh;
+  artifact.mesh = s.mesh;
+  nlohmann::json stats = conditioning::to_json(r.stats);
+  if (!repair_json.is_null()) stats["surface_repair"] = repair_json;
+  return stats;
+}
+
+// Stage 5. The artifact is the skeleton as JSON (nodes, edges, radii); its VTK polyline form is
+// skeleton::to_vtk of the same data.
+nlohmann::json run_skeleton(State& s, const StageContext& ctx, Artifact& artifact) {
+  skeleton::Options o;
+  o.prune_factor = s.params.prune_factor;
+  auto r = skeleton::run(s.conditioned, o, ctx);
+  s.skeleton = std::move(r.skeleton);
+  artifact.kind = Artifact::Kind::kJson;
+  artifact.json = skeleton::to_json(s.skeleton);
+  return skeleton::to_json(r.stats);
+}
+
 const std::vector<Stage>& stages() {
   static const std::vector<Stage> table = {
       {"volume", run_volume},
       {"levelset", run_levelset},
       {"isosurface", run_isosurface},
+      {"conditioning", run_conditioning},
+      {"skeleton", run_skeleton},
   };
   return table;
+}
+
+int stage_index(const std::string& name) {
+  const auto& table = stages();
+  for (size_t i = 0; i < table.size(); ++i)
+    if (name == table[i].name) return static_cast<int>(i);
+  return -1;
 }
 
 bool is_surface_file(const std::filesystem::path& path) {
@@ -182,14 +241,18 @@ Result run(const Input& input, const Params& params, const RunOptions& options,
     for (const auto& n : names) valid += (valid.empty() ? "" : ", ") + n;
     throw InvalidInput("pipeline", "unknown stage '" + options.until + "' (stages: " + valid + ")");
   }
-  if (!input.volume && is_surface_file(input.path))
+  // A triangle surface (a segmentation made elsewhere) enters at stage 4; stages keep their
+  // numbers, so its first artifact is still 04-conditioning.
+  const bool surface_input = !input.volume && is_surface_file(input.path);
+  const int first = surface_input ? stage_index("conditioning") : 0;
+  if (surface_input && !options.until.empty() && stage_index(options.until) < first)
     throw InvalidInput("pipeline", "surface input " + input.path.string() +
-                                       " enters at stage 4 (conditioning), which this build "
-                                       "does not have yet; give a volume");
-  State state{input, params, {}, {}, {}, {}, {}};
+                                       " enters at stage 4 (conditioning); --until " +
+                                       options.until + " ends before it");
+  State state(input, params);
   Result result;
   const int count = static_cast<int>(stages().size());
-  for (int n = 0; n < count; ++n) {
+  for (int n = first; n < count; ++n) {
     const Stage& stage = stages()[n];
     cancel.throw_if_cancelled(stage.name);
     if (callbacks.stage_started) callbacks.stage_started(stage.name, n + 1, count);

@@ -430,6 +430,26 @@ nlohmann::json to_json(const Skeleton& skeleton) {
   return {{"nodes", nodes}, {"edges", edges}};
 }
 
+nlohmann::json to_json(const Stats& s) {
+  return {{"vertices", s.vertices},
+          {"contraction_vertices", s.contraction_vertices},
+          {"iterations", s.iterations},
+          {"raw_nodes", s.raw_nodes},
+          {"raw_edges", s.raw_edges},
+          {"cycles_broken", s.cycles_broken},
+          {"branches_pruned", s.branches_pruned},
+          {"junctions_merged", s.junctions_merged},
+          {"junctions_placed", s.junctions_placed},
+          {"nodes", s.nodes},
+          {"edges", s.edges},
+          {"junctions", s.junctions},
+          {"endpoints", s.endpoints},
+          {"empty_radius_sets", s.empty_radius_sets},
+          {"seconds_coarsening", s.seconds_coarsening},
+          {"seconds_contraction", s.seconds_contraction},
+          {"seconds_tree", s.seconds_tree}};
+}
+
 std::string to_vtk(const Skeleton& skeleton) {
   std::ostringstream out;
   out.precision(17);

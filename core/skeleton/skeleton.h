@@ -100,6 +100,8 @@ Result run(const TriMesh& mesh, const Options& options = {}, const StageContext&
 //  "edges":[{"a","b","radius","length"}]}, mm.
 nlohmann::json to_json(const Skeleton& skeleton);
 
+nlohmann::json to_json(const Stats& stats);
+
 // VTK legacy polydata: one line cell per edge, POINT_DATA scalars "radius" (node radius) and
 // CELL_DATA scalars "radius" (r(e)).
 std::string to_vtk(const Skeleton& skeleton);
