@@ -36,7 +36,10 @@ std::string two_digits(int n) {
 void write_artifact(const pipeline::Artifact& a, const std::filesystem::path& dir) {
   const std::string base = two_digits(a.number) + "-" + a.stage;
   switch (a.kind) {
-    case pipeline::Artifact::Kind::kMesh: mesh::write(*a.mesh, dir / (base + ".ply")); break;
+    case pipeline::Artifact::Kind::kMesh:
+      mesh::write(*a.mesh, dir / (base + ".ply"));
+      if (!a.json.is_null()) std::ofstream(dir / (base + ".json")) << a.json.dump(2);
+      break;
     case pipeline::Artifact::Kind::kVolume: volume::write(*a.volume, dir / (base + ".nii.gz")); break;
     case pipeline::Artifact::Kind::kJson: std::ofstream(dir / (base + ".json")) << a.json.dump(2); break;
   }

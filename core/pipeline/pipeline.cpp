@@ -5,6 +5,7 @@
 #include "angiomesh/levelset/levelset.h"
 #include "angiomesh/mesh/io.h"
 #include "angiomesh/mesh/report.h"
+#include "angiomesh/segmentation/segmentation.h"
 #include "angiomesh/skeleton/skeleton.h"
 #include "angiomesh/util/error.h"
 #include "angiomesh/volume/io.h"
@@ -44,6 +45,7 @@ struct State {
   double voxel_size = 0;              // mean spacing of the volume; 0 for a surface input
   TriMesh conditioned;                // stage 4 output, the reference of later distances
   skeleton::Skeleton skeleton;
+  segmentation::Result segmentation;
   nlohmann::json input_json;
 };
 
@@ -200,6 +202,19 @@ nlohmann::json run_skeleton(State& s, const StageContext& ctx, Artifact& artifac
   return skeleton::to_json(r.stats);
 }
 
+// Stage 6. The artifact is the split mesh with per-face "segment" and "kind"; its JSON lists the
+// segments and interfaces.
+nlohmann::json run_segmentation(State& s, const StageContext& ctx, Artifact& artifact) {
+  segmentation::Options o;
+  o.junction_radius_factor = s.params.junction_radius_factor;
+  s.segmentation = segmentation::run(s.conditioned, s.skeleton, o, ctx);
+  s.mesh = std::make_shared<PolygonSoup>(segmentation::to_soup(s.segmentation));
+  artifact.kind = Artifact::Kind::kMesh;
+  artifact.mesh = s.mesh;
+  artifact.json = segmentation::to_json(s.segmentation);
+  return segmentation::to_json(s.segmentation.stats);
+}
+
 const std::vector<Stage>& stages() {
   static const std::vector<Stage> table = {
       {"volume", run_volume},
@@ -207,6 +222,7 @@ const std::vector<Stage>& stages() {
       {"isosurface", run_isosurface},
       {"conditioning", run_conditioning},
       {"skeleton", run_skeleton},
+      {"segmentation", run_segmentation},
   };
   return table;
 }

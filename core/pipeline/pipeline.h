@@ -28,7 +28,7 @@ struct Artifact {
   Kind kind = Kind::kMesh;
   std::shared_ptr<const PolygonSoup> mesh;   // kMesh
   std::shared_ptr<const Volume> volume;      // kVolume (e.g. arrival times)
-  nlohmann::json json;                       // kJson, and metadata for the others
+  nlohmann::json json;  // kJson: the content; kMesh: an optional companion (segments, interfaces)
 };
 
 struct StageReport {

@@ -4,10 +4,10 @@
 
 #include "angiomesh/util/error.h"
 
-#include <CGAL/Exact_predicates_inexact_constructions_kernel.h>
 #include <CGAL/Mean_curvature_flow_skeletonization.h>
 #include <CGAL/Polygon_mesh_processing/measure.h>
 #include <CGAL/Polygon_mesh_processing/remesh.h>
+#include <CGAL/Simple_cartesian.h>
 #include <CGAL/Surface_mesh.h>
 #include <CGAL/Surface_mesh_simplification/Policies/Edge_collapse/Count_stop_predicate.h>
 #include <CGAL/Surface_mesh_simplification/Policies/Edge_collapse/Edge_length_cost.h>
@@ -25,7 +25,10 @@ namespace angiomesh::skeleton::detail {
 namespace {
 
 namespace PMP = CGAL::Polygon_mesh_processing;
-using K = CGAL::Exact_predicates_inexact_constructions_kernel;
+// Simple_cartesian (as CGAL's skeletonization examples): the contraction needs no exact predicates,
+// and a kernel of its own keeps this file's CGAL instantiations (remeshing, simplification) apart
+// from those of conditioning.cpp, which are compiled with other CGAL options (one definition rule).
+using K = CGAL::Simple_cartesian<double>;
 using Point = K::Point_3;
 using SurfaceMesh = CGAL::Surface_mesh<Point>;
 using Skeletonization = CGAL::Mean_curvature_flow_skeletonization<SurfaceMesh>;
