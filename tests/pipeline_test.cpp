@@ -1,7 +1,12 @@
 // The pipeline and its parameters (core/pipeline/).
+#include "angiomesh/isosurface/isosurface.h"
+#include "angiomesh/levelset/levelset.h"
+#include "angiomesh/mesh/io.h"
 #include "angiomesh/phantom/phantom.h"
 #include "angiomesh/pipeline/pipeline.h"
 #include "angiomesh/util/error.h"
+
+#include "support/test_support.h"
 
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
@@ -136,6 +141,59 @@ TEST(PipelineTest, RejectsSeedsInBackground) {
   pipeline::Params p;
   p.seeds.push_back({pipeline::Seed::Kind::kVoxel, {1, 1, 1}});
   EXPECT_THROW(pipeline::run(phantom_input(), p), InvalidInput);
+}
+
+TEST(PipelineTest, EndsWithOneClosedGenusZeroQuadDominantMeshWithSegmentLabels) {
+  const auto r = pipeline::run(phantom_input(), {});
+  EXPECT_EQ(r.last_stage, "assembly");
+  ASSERT_TRUE(r.mesh);
+  const auto& result = r.report["result"];
+  EXPECT_EQ(result["genus"], 0);
+  EXPECT_EQ(result["closed"], true);
+  EXPECT_EQ(result["manifold"], true);
+  EXPECT_EQ(result["components"], 1);
+  const auto& kind = r.mesh->face_ints.at("kind");
+  const auto& segment = r.mesh->face_ints.at("segment");
+  ASSERT_EQ(kind.size(), r.mesh->faces.size());
+  ASSERT_EQ(segment.size(), r.mesh->faces.size());
+  int64_t tube_faces = 0, tube_quads = 0;
+  for (size_t f = 0; f < kind.size(); ++f) {
+    ASSERT_TRUE(kind[f] >= 0 && kind[f] <= 2);
+    if (kind[f] == 0) {
+      ++tube_faces;
+      tube_quads += r.mesh->faces[f].size() == 4;
+    }
+  }
+  ASSERT_GT(tube_faces, 0);
+  EXPECT_GT(double(tube_quads) / double(tube_faces), 0.9) << "tubes are quads but at transitions";
+}
+
+TEST(PipelineTest, ASurfaceFileEntersAtConditioning) {
+  testing::TempDir dir;
+  auto p = testing::normalized_phantom(phantom::Preset::kTree);
+  const auto ls = levelset::run(p.volume, {levelset::automatic_seed(p.volume)});
+  const auto path = dir.path() / "tree-surface.ply";
+  mesh::write(isosurface::run(p.volume, ls).mesh, path);
+  pipeline::RunOptions o;
+  o.until = "segmentation";
+  const auto r = pipeline::run({path, nullptr}, {}, o);
+  ASSERT_EQ(r.stages.size(), 3u);
+  EXPECT_EQ(r.stages[0].name, "conditioning");
+  EXPECT_EQ(r.report["input"]["format"], "surface");
+  EXPECT_GT(r.stages[2].stats["tubes"].get<int>(), 0);
+  o.until = "isosurface";
+  EXPECT_THROW(pipeline::run({path, nullptr}, {}, o), InvalidInput) << "ends before it enters";
+}
+
+TEST(PipelineTest, RefusesTheMiqJunctionMesherItDoesNotHave) {
+  pipeline::Params p;
+  pipeline::apply(p, "junction_mesher", "miq");
+  try {
+    pipeline::run(phantom_input(), p);
+    FAIL() << "junction_mesher=miq ran";
+  } catch (const InvalidInput& e) {
+    EXPECT_NE(std::string(e.what()).find("not available"), std::string::npos) << e.what();
+  }
 }
 
 }  // namespace

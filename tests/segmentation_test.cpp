@@ -189,7 +189,14 @@ TEST_P(SegmentationOnPhantom, TubesAreCylindersAndJunctionsSpheresWithKHoles) {
     EXPECT_EQ(rep.components, 1) << "segment " << i;
     EXPECT_EQ(rep.boundary_loops, k) << "segment " << i << ": one boundary loop per interface";
     EXPECT_EQ(rep.euler_characteristic, 2 - k) << "segment " << i;
-    EXPECT_EQ(seg.kind, k == 2 ? Kind::kTube : k == 1 ? Kind::kEndpoint : Kind::kJunction);
+    if (seg.kind == Kind::kTube) {
+      ASSERT_EQ(k, 2) << "segment " << i;
+      EXPECT_EQ(r.interfaces[size_t(seg.interfaces[0])].chain,
+                r.interfaces[size_t(seg.interfaces[1])].chain)
+          << "a tube is the part of one chain between its cuts";
+    }
+    if (k == 1) EXPECT_EQ(seg.kind, Kind::kEndpoint);
+    if (k != 1 && k != 2) EXPECT_EQ(seg.kind, Kind::kJunction);
     if (seg.kind == Kind::kTube) {
       ++tubes;
       EXPECT_GT(seg.length, 0);

@@ -1,5 +1,6 @@
 #include "angiomesh/pipeline/pipeline.h"
 
+#include "angiomesh/assembly/assembly.h"
 #include "angiomesh/conditioning/conditioning.h"
 #include "angiomesh/isosurface/isosurface.h"
 #include "angiomesh/levelset/levelset.h"
@@ -7,6 +8,7 @@
 #include "angiomesh/mesh/report.h"
 #include "angiomesh/segmentation/segmentation.h"
 #include "angiomesh/skeleton/skeleton.h"
+#include "angiomesh/tubes/tubes.h"
 #include "angiomesh/util/error.h"
 #include "angiomesh/volume/io.h"
 
@@ -15,6 +17,7 @@
 #include <time.h>
 #include <algorithm>
 #include <chrono>
+#include <optional>
 
 namespace angiomesh::pipeline {
 namespace {
@@ -44,8 +47,11 @@ struct State {
   std::shared_ptr<PolygonSoup> mesh;  // the latest mesh artifact (the run's result mesh)
   double voxel_size = 0;              // mean spacing of the volume; 0 for a surface input
   TriMesh conditioned;                // stage 4 output, the reference of later distances
+  double target_edge_length = 0;      // mm, the value stage 4 used (auto resolved)
   skeleton::Skeleton skeleton;
   segmentation::Result segmentation;
+  std::vector<assembly::Piece> pieces;       // stages 7-8: the meshed segments
+  std::optional<mesh::Report> final_report;  // stage 9's check, reused for the run's report
   nlohmann::json input_json;
 };
 
@@ -181,6 +187,7 @@ nlohmann::json run_conditioning(State& s, const StageContext& ctx, Artifact& art
   o.voxel_size = s.voxel_size;
   o.smoothing_iterations = s.params.smoothing_iterations;
   auto r = conditioning::run(*s.mesh, o, ctx);
+  s.target_edge_length = r.stats.target_edge_length;
   s.conditioned = std::move(r.mesh);
   s.mesh = std::make_shared<PolygonSoup>(mesh::to_soup(s.conditioned));
   artifact.kind = Artifact::Kind::kMesh;
@@ -215,6 +222,176 @@ nlohmann::json run_segmentation(State& s, const StageContext& ctx, Artifact& art
   return segmentation::to_json(s.segmentation.stats);
 }
 
+// The pieces' meshes side by side (not merged), an intermediate artifact of stages 7 and 8.
+std::shared_ptr<PolygonSoup> pieces_soup(const std::vector<assembly::Piece>& pieces, int32_t kind) {
+  auto soup = std::make_shared<PolygonSoup>();
+  auto& segment = soup->face_ints["segment"];
+  for (const auto& piece : pieces) {
+    if ((kind == 0) != (piece.kind == 0)) continue;
+    const auto base = int32_t(soup->points.size());
+    for (auto v : piece.mesh.vertices()) {
+      const auto& p = piece.mesh.point(v);
+      soup->points.emplace_back(p[0], p[1], p[2]);
+    }
+    for (auto f : piece.mesh.faces()) {
+      std::vector<int32_t> face;
+      for (auto v : piece.mesh.fv_range(f)) face.push_back(base + v.idx());
+      soup->faces.push_back(std::move(face));
+      segment.push_back(piece.segment);
+    }
+  }
+  return soup;
+}
+
+// Stage 7. junction_mesher=triangles keeps each junction's and endpoint's conditioned triangles;
+// every vertex stays the segmented mesh's own, so the tubes meet them at the interface vertices.
+nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifact) {
+  if (s.params.junction_mesher != JunctionMesher::kTriangles)
+    throw InvalidInput("junctions", "junction_mesher=miq is not available in this build; use "
+                                    "junction_mesher=triangles");
+  const auto& seg = s.segmentation;
+  int64_t junctions = 0, faces = 0;
+  for (size_t i = 0; i < seg.segments.size(); ++i) {
+    ctx.cancel.throw_if_cancelled("junctions");
+    if (seg.segments[i].kind == segmentation::Kind::kTube) continue;
+    assembly::Piece piece;
+    piece.segment = int32_t(i);
+    piece.kind = int32_t(seg.segments[i].kind);
+    const TriMesh part = segmentation::extract(seg, int32_t(i), &piece.shared);
+    for (auto v : part.vertices()) piece.mesh.add_vertex(part.point(v));
+    for (auto f : part.faces()) {
+      std::vector<OpenMesh::VertexHandle> corners;
+      for (auto v : part.fv_range(f)) corners.emplace_back(v.idx());
+      piece.mesh.add_face(corners);
+    }
+    faces += int64_t(part.n_faces());
+    ++junctions;
+    s.pieces.push_back(std::move(piece));
+  }
+  artifact.kind = Artifact::Kind::kMesh;
+  artifact.mesh = pieces_soup(s.pieces, 1);
+  return {{"mesher", "triangles"}, {"junctions", junctions}, {"faces", faces}};
+}
+
+// The boundary loop of `mesh` through vertex `start`, in the direction of its boundary halfedges.
+std::vector<int32_t> boundary_loop(const TriMesh& mesh, int32_t start) {
+  OpenMesh::HalfedgeHandle h;
+  for (auto out : mesh.voh_range(OpenMesh::VertexHandle(start)))
+    if (mesh.is_boundary(out)) h = out;
+  if (!h.is_valid()) throw InternalError("tubes", "an interface vertex is not on the tube's boundary");
+  std::vector<int32_t> loop;
+  for (auto g = h;; g = mesh.next_halfedge_handle(g)) {
+    loop.push_back(mesh.from_vertex_handle(g).idx());
+    if (mesh.next_halfedge_handle(g) == h || loop.size() > mesh.n_vertices())
+      break;
+  }
+  return loop;
+}
+
+// Stage 8. Each tube segment with its two interface loops; the samples are the loops' vertices
+// (the junctions are triangles, so the interfaces keep the cut's vertices).
+nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) {
+  const auto& seg = s.segmentation;
+  std::vector<tubes::Tube> inputs;
+  std::vector<std::vector<int32_t>> maps;  // per tube: its vertices in the segmented mesh
+  std::vector<int32_t> segment_of;
+  for (size_t i = 0; i < seg.segments.size(); ++i) {
+    const auto& segment = seg.segments[i];
+    if (segment.kind != segmentation::Kind::kTube) continue;
+    tubes::Tube tube;
+    std::vector<int32_t> map;
+    tube.mesh = segmentation::extract(seg, int32_t(i), &map);
+    std::vector<int32_t> local_of(size_t(*std::max_element(map.begin(), map.end())) + 1, -1);
+    for (size_t v = 0; v < map.size(); ++v) local_of[size_t(map[v])] = int32_t(v);
+    for (int side = 0; side < 2; ++side) {
+      const auto& loop = seg.interfaces[size_t(segment.interfaces[size_t(side)])].loop;
+      auto& out = side == 0 ? tube.left_loop : tube.right_loop;
+      if (size_t(loop[0]) >= local_of.size() || local_of[size_t(loop[0])] < 0)
+        throw InternalError("tubes", "tube segment " + std::to_string(i) +
+                                         " does not hold its interface's vertices");
+      out = boundary_loop(tube.mesh, local_of[size_t(loop[0])]);
+      auto& samples = side == 0 ? tube.left_samples : tube.right_samples;
+      for (int32_t v : out) {
+        const auto& p = tube.mesh.point(OpenMesh::VertexHandle(v));
+        samples.emplace_back(p[0], p[1], p[2]);
+      }
+    }
+    tube.length = segment.length;
+    inputs.push_back(std::move(tube));
+    maps.push_back(std::move(map));
+    segment_of.push_back(int32_t(i));
+  }
+  tubes::Options o;
+  o.target_edge_length = s.target_edge_length;
+  o.anisotropy = s.params.anisotropy;
+  o.rotation_optimisation = s.params.rotation_optimisation;
+  auto meshed = tubes::mesh_tubes(inputs, o, ctx);
+  int64_t quads = 0, triangles = 0, rings = 0, transitions = 0;
+  double before = 0, after = 0;
+  for (size_t t = 0; t < meshed.size(); ++t) {
+    const auto& in = inputs[t];
+    assembly::Piece piece;
+    piece.segment = segment_of[t];
+    piece.kind = 0;
+    if (meshed[t].mesh.n_vertices() < in.left_loop.size() + in.right_loop.size())
+      throw InternalError("tubes", "the mesh of tube segment " + std::to_string(segment_of[t]) +
+                                       " lacks its interface samples");
+    piece.shared.assign(meshed[t].mesh.n_vertices(), -1);
+    for (size_t i = 0; i < in.left_loop.size(); ++i)
+      piece.shared[i] = maps[t][size_t(in.left_loop[i])];
+    for (size_t j = 0; j < in.right_loop.size(); ++j)
+      piece.shared[in.left_loop.size() + j] = maps[t][size_t(in.right_loop[j])];
+    const auto& st = meshed[t].stats;
+    quads += st.quads;
+    triangles += st.triangles;
+    rings += st.rings;
+    transitions += st.transitions;
+    before += st.angle_deviation_before;
+    after += st.angle_deviation_after;
+    piece.mesh = std::move(meshed[t].mesh);
+    s.pieces.push_back(std::move(piece));
+  }
+  artifact.kind = Artifact::Kind::kMesh;
+  artifact.mesh = pieces_soup(s.pieces, 0);
+  const double n = meshed.empty() ? 1.0 : double(meshed.size());
+  return {{"tubes", meshed.size()},
+          {"quads", quads},
+          {"triangles", triangles},
+          {"rings", rings},
+          {"transitions", transitions},
+          {"target_edge_length", o.target_edge_length},
+          {"anisotropy", o.anisotropy},
+          {"angle_deviation_before", before / n},
+          {"angle_deviation_after", after / n}};
+}
+
+// Stage 9: one mesh, checked, with its quality report against the conditioned surface.
+nlohmann::json run_assembly(State& s, const StageContext& ctx, Artifact& artifact) {
+  std::vector<Eigen::Vector3d> points;
+  points.reserve(s.segmentation.mesh.n_vertices());
+  for (auto v : s.segmentation.mesh.vertices()) {
+    const auto& p = s.segmentation.mesh.point(v);
+    points.emplace_back(p[0], p[1], p[2]);
+  }
+  std::sort(s.pieces.begin(), s.pieces.end(),
+            [](const auto& a, const auto& b) { return a.segment < b.segment; });
+  auto r = assembly::run(points, s.pieces, mesh::to_soup(s.conditioned), {}, ctx);
+  s.final_report = r.report;
+  s.mesh = std::make_shared<PolygonSoup>(std::move(r.mesh));
+  artifact.kind = Artifact::Kind::kMesh;
+  artifact.mesh = s.mesh;
+  nlohmann::json stats = assembly::to_json(r.stats);
+  stats["genus"] = r.report.genus.value_or(-1);
+  stats["angle_deviation_mean"] = r.report.angle_deviation_mean;
+  stats["inverted_faces"] = r.report.inverted_faces;
+  stats["self_intersections"] = r.report.self_intersections;
+  if (r.report.distance) {
+    stats["hausdorff"] = r.report.distance->hausdorff;
+    stats["mean_distance"] = r.report.distance->mean_to_ref;
+  }
+  return stats;
+}
+
 const std::vector<Stage>& stages() {
   static const std::vector<Stage> table = {
       {"volume", run_volume},
@@ -223,6 +400,9 @@ const std::vector<Stage>& stages() {
       {"conditioning", run_conditioning},
       {"skeleton", run_skeleton},
       {"segmentation", run_segmentation},
+      {"junctions", run_junctions},
+      {"tubes", run_tubes},
+      {"assembly", run_assembly},
   };
   return table;
 }
@@ -312,7 +492,10 @@ Result run(const Input& input, const Params& params, const RunOptions& options,
                    {"params", to_json(params)},
                    {"stages", stage_list},
                    {"result", nlohmann::json::object()}};
-  if (result.mesh) result.report["result"] = mesh::to_json(mesh::report(*result.mesh));
+  if (state.final_report && result.last_stage == "assembly")
+    result.report["result"] = mesh::to_json(*state.final_report);
+  else if (result.mesh)
+    result.report["result"] = mesh::to_json(mesh::report(*result.mesh));
   return result;
 }
 

@@ -352,6 +352,7 @@ Result run(const TriMesh& mesh, const skeleton::Skeleton& skeleton, const Option
         face.point = loop->plane.point;
         face.normal = loop->plane.normal;
         face.radius = r;
+        face.chain = int32_t(c);
         face.loop = cutter.apply(*loop, int32_t(result.interfaces.size()));
         stats.edges_split += int64_t(face.loop.size());
         result.interfaces.push_back(std::move(face));
@@ -425,7 +426,9 @@ Result run(const TriMesh& mesh, const skeleton::Skeleton& skeleton, const Option
     Segment& seg = result.segments[id];
     std::sort(seg.interfaces.begin(), seg.interfaces.end());
     const size_t k = seg.interfaces.size();
-    seg.kind = k == 2 ? Kind::kTube : k == 1 ? Kind::kEndpoint : Kind::kJunction;
+    const bool one_chain = k == 2 && result.interfaces[size_t(seg.interfaces[0])].chain ==
+                                         result.interfaces[size_t(seg.interfaces[1])].chain;
+    seg.kind = one_chain ? Kind::kTube : k == 1 ? Kind::kEndpoint : Kind::kJunction;
     int64_t vertices = 0, boundary = 0, interior = 0;
     for (int32_t fi : seg.faces)
       for (auto fh : m.fh_range(m.face_handle(fi))) {

@@ -28,9 +28,11 @@
 //      partner cut moves from the other end); a cut that finds no valid place there is dropped and
 //      its tube joins the junction. Both counts are in Stats.
 //
-//   Segments are labelled by their interface count k: a tube has k = 2 (a topological cylinder,
-//   χ = 0), an endpoint cap k = 1 (a disk), a junction any other k (a sphere with k holes,
-//   χ = 2 − k; k = 0 when no cut survives).
+//   Segments are labelled by what they hold: a tube is the part of one chain between its two cuts
+//   (k = 2 interfaces, a topological cylinder, χ = 0); an endpoint cap has k = 1 (a disk); every
+//   other segment is a junction (a sphere with k holes, χ = 2 − k; k = 0 when no cut survives).
+//   A junction can have k = 2: an endpoint merged into a junction close to it leaves the merged set
+//   with two cuts, and that segment is an elbow with a blind end, not a tube.
 #include "angiomesh/mesh/mesh.h"
 #include "angiomesh/skeleton/skeleton.h"
 #include "angiomesh/util/progress.h"
@@ -88,6 +90,7 @@ struct Interface {
   double radius = 0;             // tube radius at the cut, mm
   int32_t junction_segment = -1; // the segment on the junction side (negative normal side)
   int32_t tube_segment = -1;     // the segment on the tube side
+  int32_t chain = -1;            // the Plan chain (tube) this cut is an end of
 };
 
 struct Segment {
