@@ -4,6 +4,7 @@
 #include "support/test_support.h"
 
 #include "angiomesh/mesh/io.h"
+#include "angiomesh/mesh/report.h"
 #include "angiomesh/pipeline/pipeline.h"
 
 #include <gtest/gtest.h>
@@ -161,7 +162,8 @@ TEST(ServerE2E, SubmitWatchFetchGivesTheMeshOfALocalRun) {
   TempDir tmp;
   Server server(tmp / "data");
   const auto local = run_command((bin_dir() / "angiomesh").string() + " run phantom:tree -q -o " +
-                                 quote((tmp / "local.ply").string()));
+                                 quote((tmp / "local.ply").string()) + " --intermediates " +
+                                 quote((tmp / "local").string()));
   ASSERT_EQ(local.exit_code, 0) << local.output;
 
   const auto submitted = server.client("submit phantom:tree --json");
@@ -184,13 +186,31 @@ TEST(ServerE2E, SubmitWatchFetchGivesTheMeshOfALocalRun) {
   EXPECT_EQ(finished, angiomesh::pipeline::stage_names()) << "a stage_finished event per stage";
   EXPECT_EQ(terminal, "SUCCEEDED");
 
+  // Stages 1-3 are bit-reproducible across processes: the served isosurface is the local
+  // one. Later stages may differ in detail (CGAL's contraction orders its edge
+  // collapses by pointer address, docs/conditioning-skeleton.md), so the final meshes are compared
+  // by their invariants.
+  const auto fetched_stage = server.client("fetch " + id + " --stage isosurface -o " +
+                                           quote((tmp / "remote-isosurface.ply").string()));
+  ASSERT_EQ(fetched_stage.exit_code, 0) << fetched_stage.output;
+  const auto c = angiomesh::mesh::read(tmp / "local" / "03-isosurface.ply");
+  const auto d = angiomesh::mesh::read(tmp / "remote-isosurface.ply");
+  ASSERT_GT(c.face_count(), 0u);
+  EXPECT_EQ(c.points, d.points) << "the served stage artifact has the vertices of `angiomesh run`";
+  EXPECT_EQ(c.faces, d.faces) << "the served stage artifact has the faces of `angiomesh run`";
   const auto fetched = server.client("fetch " + id + " -o " + quote((tmp / "remote.ply").string()));
   ASSERT_EQ(fetched.exit_code, 0) << fetched.output;
   const auto a = angiomesh::mesh::read(tmp / "local.ply");
   const auto b = angiomesh::mesh::read(tmp / "remote.ply");
   ASSERT_GT(a.face_count(), 0u);
-  EXPECT_EQ(a.points, b.points) << "the served mesh has the vertices of `angiomesh run`";
-  EXPECT_EQ(a.faces, b.faces) << "the served mesh has the faces of `angiomesh run`";
+  for (const auto* m : {&a, &b}) {
+    const auto rep = angiomesh::mesh::report(*m, nullptr, {false});
+    EXPECT_TRUE(rep.closed && rep.manifold && rep.oriented);
+    EXPECT_EQ(rep.genus, 0);
+    EXPECT_EQ(m->face_ints.count("segment"), 1u) << "the served mesh keeps its face labels";
+    EXPECT_EQ(m->face_ints.count("kind"), 1u);
+  }
+  EXPECT_NEAR(double(a.face_count()), double(b.face_count()), 0.1 * double(a.face_count()));
 
   // Every format converts; a watch resumed after the last event sends nothing.
   for (const char* ext : {"obj", "off", "vtk", "stl", "pb"}) {

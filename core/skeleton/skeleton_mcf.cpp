@@ -7,6 +7,7 @@
 #include <CGAL/Mean_curvature_flow_skeletonization.h>
 #include <CGAL/Polygon_mesh_processing/measure.h>
 #include <CGAL/Polygon_mesh_processing/remesh.h>
+#include <CGAL/Random.h>
 #include <CGAL/Simple_cartesian.h>
 #include <CGAL/Surface_mesh.h>
 #include <CGAL/Surface_mesh_simplification/Policies/Edge_collapse/Count_stop_predicate.h>
@@ -102,6 +103,10 @@ class NearestVertex {
 
 RawSkeleton contract(const TriMesh& mesh, const Options& o, const StageContext& context) {
   RawSkeleton raw;
+  // CGAL's spatial sorts (the Delaunay triangulation behind the medial poles) draw from the
+  // process-wide default random generator, whose state depends on whatever CGAL ran before in
+  // this process (another job, a test); a fixed seed makes the skeleton a function of its input.
+  CGAL::get_default_random() = CGAL::Random(0);
   const SurfaceMesh full = to_surface_mesh(mesh);
   if (!CGAL::is_closed(full)) throw InvalidInput(kStage, "mesh is not closed");
 
