@@ -3,6 +3,7 @@
 // Run one case per process so peak RSS belongs to that case (bench/run does that).
 #include "itk_fast_marching.h"
 
+#include "angiomesh/mesh/report.h"
 #include "angiomesh/phantom/phantom.h"
 #include "angiomesh/pipeline/pipeline.h"
 #include "angiomesh/util/error.h"
@@ -19,7 +20,7 @@ namespace {
 using namespace angiomesh;
 
 nlohmann::json run_case(const std::string& name, const std::filesystem::path& data, bool with_itk,
-                        const std::string& until) {
+                        const std::string& until, const pipeline::Params& params) {
   pipeline::Input input;
   if (name.rfind("phantom:", 0) == 0) {
     phantom::Options o;
@@ -32,13 +33,15 @@ nlohmann::json run_case(const std::string& name, const std::filesystem::path& da
       return {{"case", name}, {"skipped", "not found: " + input.path.string()}};
   }
   std::shared_ptr<const Volume> normalized;
+  std::shared_ptr<const PolygonSoup> conditioned, tubes;
   pipeline::Callbacks callbacks;
   callbacks.artifact = [&](const pipeline::Artifact& a) {
     if (a.stage == "volume") normalized = a.volume;
+    if (a.stage == "conditioning") conditioned = a.mesh;
+    if (a.stage == "tubes") tubes = a.mesh;
   };
   pipeline::RunOptions options;
   options.until = until;
-  const pipeline::Params params;
   const auto result = pipeline::run(input, params, options, callbacks);
   nlohmann::json report = result.report;
   report["case"] = name;
@@ -48,6 +51,18 @@ nlohmann::json run_case(const std::string& name, const std::filesystem::path& da
       ours_seconds += s.seconds;
       ours_cpu += s.cpu_seconds;
     }
+  // The tubes on their own (the anisotropy comparison of issue 6): faces and their distance to the
+  // conditioned surface they replace.
+  if (tubes && conditioned && !tubes->faces.empty()) {
+    const auto d = mesh::distance(*tubes, *conditioned);
+    int64_t quads = 0;
+    for (const auto& f : tubes->faces) quads += f.size() == 4;
+    report["tubes_quality"] = {{"faces", tubes->faces.size()},
+                               {"quads", quads},
+                               {"quad_ratio", double(quads) / double(tubes->faces.size())},
+                               {"hausdorff_to_conditioned", d.hausdorff_to_ref},
+                               {"mean_to_conditioned", d.mean_to_ref}};
+  }
   report["levelset_isosurface_seconds"] = ours_seconds;
   report["levelset_isosurface_cpu_seconds"] = ours_cpu;
   if (with_itk && normalized) {
@@ -87,10 +102,19 @@ int main(int argc, char** argv) {
   app.add_option("--out", out, "Write the JSON report here (default: stdout)");
   app.add_option("--until", until, "Last stage to run");
   app.add_flag("--no-itk", no_itk, "Skip the ITK fast-marching baseline");
+  std::vector<std::string> sets;
+  app.add_option("--set", sets, "Pipeline parameter key=value (repeatable)");
   CLI11_PARSE(app, argc, argv);
   spdlog::set_level(spdlog::level::warn);
   try {
-    const auto report = run_case(name, data, !no_itk, until);
+    pipeline::Params params;
+    for (const auto& kv : sets) {
+      const auto eq = kv.find('=');
+      if (eq == std::string::npos) throw InvalidInput("bench", "--set expects key=value, got " + kv);
+      pipeline::apply(params, kv.substr(0, eq), kv.substr(eq + 1));
+    }
+    auto report = run_case(name, data, !no_itk, until, params);
+    report["set"] = sets;
     if (out.empty()) std::cout << report.dump(2) << "\n";
     else std::ofstream(out) << report.dump(2) << "\n";
   } catch (const angiomesh::Error& e) {

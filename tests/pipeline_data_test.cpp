@@ -1,0 +1,82 @@
+// The whole pipeline on the real volumes and surfaces in ../shared/data (skipped when the folder
+// is absent): every stage runs, the segments and tubes keep their invariants, and the assembled
+// mesh is one closed, oriented, genus-0 2-manifold.
+#include "angiomesh/mesh/report.h"
+#include "angiomesh/pipeline/pipeline.h"
+#include "support/test_support.h"
+
+#include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
+
+#include <cctype>
+#include <cstdio>
+#include <map>
+
+namespace angiomesh {
+namespace {
+
+class PipelineOnRealData : public ::testing::TestWithParam<const char*> {};
+
+TEST_P(PipelineOnRealData, EveryStageRunsAndTheMeshKeepsItsInvariants) {
+  ANGIOMESH_REQUIRE_SHARED_DATA(data);
+  const auto result = pipeline::run({data / GetParam(), nullptr}, {});
+  ASSERT_EQ(result.last_stage, "assembly");
+  ASSERT_TRUE(result.mesh);
+  const PolygonSoup& m = *result.mesh;
+  const auto whole = mesh::report(m, nullptr, {.self_intersections = false});
+  EXPECT_TRUE(whole.closed && whole.manifold && whole.oriented) << GetParam();
+  EXPECT_EQ(whole.components, 1);
+  EXPECT_EQ(whole.genus, 0);
+  EXPECT_EQ(whole.inverted_faces, 0);
+
+  // Per segment, from the labels of the final mesh: tubes are cylinders (χ = 0, two boundary
+  // loops), junctions and caps spheres with k holes.
+  std::map<int32_t, PolygonSoup> parts;
+  std::map<int32_t, int32_t> kind_of;
+  for (size_t f = 0; f < m.faces.size(); ++f) {
+    const int32_t s = m.face_ints.at("segment")[f];
+    kind_of[s] = m.face_ints.at("kind")[f];
+    parts[s].faces.push_back(m.faces[f]);
+  }
+  int tubes = 0, junctions = 0, endpoints = 0;
+  for (auto& [s, part] : parts) {
+    part.points = m.points;
+    const auto r = mesh::report(part, nullptr, {.self_intersections = false});
+    EXPECT_TRUE(r.manifold && r.oriented) << "segment " << s;
+    EXPECT_EQ(r.components, 1) << "segment " << s;
+    EXPECT_EQ(r.euler_characteristic, 2 - r.boundary_loops) << "segment " << s;
+    if (kind_of[s] == 0) {
+      ++tubes;
+      EXPECT_EQ(r.boundary_loops, 2) << "tube segment " << s;
+      EXPECT_EQ(r.inverted_faces, 0) << "tube segment " << s;
+    } else if (kind_of[s] == 2) {
+      ++endpoints;
+      EXPECT_EQ(r.boundary_loops, 1) << "endpoint segment " << s;
+    } else {
+      ++junctions;
+    }
+  }
+  EXPECT_GT(tubes, 0);
+  std::printf("%s: %d tubes, %d junctions, %d endpoints; %zu faces, quad ratio %.3f\n", GetParam(),
+              tubes, junctions, endpoints, m.faces.size(), whole.quad_ratio);
+  RecordProperty("tubes", tubes);
+  RecordProperty("junctions", junctions);
+  RecordProperty("endpoints", endpoints);
+}
+
+INSTANTIATE_TEST_SUITE_P(Shared, PipelineOnRealData,
+                         ::testing::Values("vmtk-aorta-mra/aorta-surface-open-ends.stl",
+                                           "vmtk-aorta-mra/aorta.mha",
+                                           "vtk-carotid-pcmra/carotid.vtk",
+                                           "simvascular-demo-aorta/demo_model.vtp",
+                                           "prism-avm-ctdsa/AVM.nii.gz"),
+                         [](const auto& info) {
+                           std::string name = info.param;
+                           name = name.substr(name.find('/') + 1);
+                           for (char& c : name)
+                             if (!std::isalnum(static_cast<unsigned char>(c))) c = '_';
+                           return name;
+                         });
+
+}  // namespace
+}  // namespace angiomesh
