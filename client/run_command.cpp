@@ -5,6 +5,7 @@
 #include "angiomesh/mesh/io.h"
 #include "angiomesh/phantom/phantom.h"
 #include "angiomesh/pipeline/pipeline.h"
+#include "angiomesh/skeleton/skeleton.h"
 #include "angiomesh/util/error.h"
 #include "angiomesh/volume/io.h"
 
@@ -41,7 +42,11 @@ void write_artifact(const pipeline::Artifact& a, const std::filesystem::path& di
       if (!a.json.is_null()) std::ofstream(dir / (base + ".json")) << a.json.dump(2);
       break;
     case pipeline::Artifact::Kind::kVolume: volume::write(*a.volume, dir / (base + ".nii.gz")); break;
-    case pipeline::Artifact::Kind::kJson: std::ofstream(dir / (base + ".json")) << a.json.dump(2); break;
+    case pipeline::Artifact::Kind::kJson:
+      std::ofstream(dir / (base + ".json")) << a.json.dump(2);
+      if (a.stage == "skeleton")  // also as a VTK polyline with radii, for ParaView
+        std::ofstream(dir / (base + ".vtk")) << skeleton::to_vtk(skeleton::from_json(a.json));
+      break;
   }
 }
 

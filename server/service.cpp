@@ -5,6 +5,7 @@
 
 #include "angiomesh/mesh/io.h"
 #include "angiomesh/pipeline/pipeline.h"
+#include "angiomesh/skeleton/skeleton.h"
 #include "angiomesh/volume/io.h"
 
 #include "angiomesh/v1/meshing.grpc.pb.h"
@@ -696,6 +697,13 @@ class ArtifactReactor final : public grpc::ServerWriteReactor<v1::ArtifactChunk>
                                            " is not available for a mesh (OBJ, PLY, OFF, VTK, "
                                            "STL, PROTO_MESH)");
       }
+    } else if (chosen->kind == v1::JSON && chosen->stage == "skeleton" &&
+               format == v1::FORMAT_VTK) {
+      // The skeleton as a VTK polyline with per-node and per-edge radii.
+      std::ifstream in(stored);
+      memory_ = skeleton::to_vtk(skeleton::from_json(nlohmann::json::parse(in)));
+      use_memory_ = true;
+      extension = ".vtk";
     } else {
       const v1::ArtifactFormat native =
           chosen->kind == v1::VOLUME ? v1::FORMAT_MHA : v1::FORMAT_JSON_DOCUMENT;

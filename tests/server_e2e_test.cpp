@@ -219,6 +219,15 @@ TEST(ServerE2E, SubmitWatchFetchGivesTheMeshOfALocalRun) {
     EXPECT_EQ(r.exit_code, 0) << ext << ": " << r.output;
     EXPECT_GT(fs::file_size(out), 0u) << ext;
   }
+  // The skeleton serves as a VTK polyline with radii.
+  const fs::path skeleton_vtk = tmp / "skeleton.vtk";
+  const auto sk = server.client("fetch " + id + " --stage skeleton -o " + quote(skeleton_vtk.string()));
+  ASSERT_EQ(sk.exit_code, 0) << sk.output;
+  std::ifstream vtk_in(skeleton_vtk);
+  const std::string vtk((std::istreambuf_iterator<char>(vtk_in)), std::istreambuf_iterator<char>());
+  EXPECT_EQ(vtk.rfind("# vtk DataFile", 0), 0u);
+  EXPECT_NE(vtk.find("\nLINES "), std::string::npos);
+  EXPECT_NE(vtk.find("SCALARS radius double"), std::string::npos);
   // proto3 JSON prints int64 fields as strings.
   const int64_t last = std::stoll(status(server, id).value("last_sequence", std::string("0")));
   const auto resumed = server.client("watch " + id + " --json --after " + std::to_string(last));

@@ -450,6 +450,29 @@ nlohmann::json to_json(const Stats& s) {
           {"seconds_tree", s.seconds_tree}};
 }
 
+Skeleton from_json(const nlohmann::json& document) {
+  Skeleton s;
+  try {
+    for (const auto& n : document.at("nodes")) {
+      const auto& p = n.at("position");
+      Node node;
+      node.position = {p.at(0).get<double>(), p.at(1).get<double>(), p.at(2).get<double>()};
+      node.radius = n.at("radius").get<double>();
+      s.nodes.push_back(std::move(node));
+    }
+    for (const auto& e : document.at("edges")) {
+      Edge edge{e.at("a").get<int32_t>(), e.at("b").get<int32_t>(), e.at("radius").get<double>()};
+      if (edge.a < 0 || edge.b < 0 || size_t(edge.a) >= s.nodes.size() ||
+          size_t(edge.b) >= s.nodes.size())
+        throw InvalidInput(kStage, "skeleton edge refers to a missing node");
+      s.edges.push_back(edge);
+    }
+  } catch (const nlohmann::json::exception& e) {
+    throw InvalidInput(kStage, std::string("malformed skeleton document: ") + e.what());
+  }
+  return s;
+}
+
 std::string to_vtk(const Skeleton& skeleton) {
   std::ostringstream out;
   out.precision(17);

@@ -101,6 +101,9 @@ Result run(const TriMesh& mesh, const Options& options = {}, const StageContext&
 nlohmann::json to_json(const Skeleton& skeleton);
 
 nlohmann::json to_json(const Stats& stats);
+// Reads what to_json(Skeleton) wrote (positions, radii, edges; parents as empty sets of the
+// stored count's size are not restored). Throws InvalidInput on a malformed document.
+Skeleton from_json(const nlohmann::json& document);
 
 // VTK legacy polydata: one line cell per edge, POINT_DATA scalars "radius" (node radius) and
 // CELL_DATA scalars "radius" (r(e)).
