@@ -127,20 +127,26 @@ TEST(ConditioningTest, KeepsAClosedManifoldGenusZeroSurfaceOnAPhantomIsosurface)
 }
 
 TEST(ConditioningTest, IntroducesNoSelfIntersections) {
-  const auto& c = tree_case();
-  ASSERT_GE(c.result.stats.self_intersections_in, 0) << "checked on the input";
-  EXPECT_LE(c.result.stats.self_intersections_out, c.result.stats.self_intersections_in)
-      << "no new intersecting triangle pairs";
+  const auto& s = tree_case().result.stats;
+  ASSERT_GE(s.self_intersections_out, 0) << "checked on the output";
+  if (s.self_intersections_in >= 0)
+    EXPECT_LE(s.self_intersections_out, s.self_intersections_in) << "no new intersecting pairs";
+  else
+    EXPECT_EQ(s.self_intersections_out, 0) << "the input is counted only when the output has any";
   // Independently of the stage's own count: the mesh report's CGAL test.
-  EXPECT_EQ(mesh::report(c.output).self_intersections, 0) << "the output has none";
+  EXPECT_EQ(mesh::report(tree_case().output).self_intersections, 0) << "the output has none";
 }
 
 TEST(ConditioningTest, ReportsADistanceToItsInputBelowAVoxel) {
   const auto& c = tree_case();
   const auto& s = c.result.stats;
   const auto d = mesh::distance(c.output, c.input.surface);
-  EXPECT_NEAR(s.mean_distance, d.mean_to_ref, 1e-9) << "reported mean distance is mesh::distance";
-  EXPECT_NEAR(s.hausdorff, d.hausdorff, 1e-9) << "reported two-sided Hausdorff";
+  // The stage samples more sparsely than mesh::distance (vertices and centroids): same figures
+  // within sampling error.
+  EXPECT_NEAR(s.mean_distance, d.mean_to_ref, 0.15 * d.mean_to_ref) << "mean distance";
+  EXPECT_NEAR(s.hausdorff_to_input, d.hausdorff_to_ref, 0.1 * c.input.voxel) << "to the input";
+  EXPECT_NEAR(s.hausdorff_from_input, d.hausdorff_from_ref, 0.1 * c.input.voxel) << "from it";
+  EXPECT_DOUBLE_EQ(s.hausdorff, std::max(s.hausdorff_to_input, s.hausdorff_from_input));
   EXPECT_GT(s.hausdorff, 0) << "the surface did move";
   EXPECT_LT(s.mean_distance, c.input.voxel) << "mean distance to the input below one voxel";
   EXPECT_LT(s.hausdorff, 3 * c.input.voxel) << "Hausdorff distance below three voxels";
@@ -174,6 +180,61 @@ TEST(ConditioningTest, RespectsAnExplicitTargetEdgeLength) {
     EXPECT_NEAR(mean_edge(mesh::to_soup(r.mesh)), target, 0.2 * target)
         << "mean edge within 20 % of " << target << " mm";
   }
+}
+
+TEST(ConditioningTest, CollapsesShortEdgesFirstWithoutMovingTheSurface) {
+  const auto& c = tree_case();
+  conditioning::Options off;
+  off.voxel_size = c.input.voxel;
+  off.collapse_below = 0;
+  const auto plain = conditioning::run(c.input.surface, off);
+  const auto& with = c.result.stats;
+  EXPECT_EQ(plain.stats.short_edges_collapsed, 0) << "pre-pass off";
+  EXPECT_GT(with.short_edges_collapsed, with.vertices_in / 10) << "marching-tets slivers collapsed";
+  // Same surface as CGAL's remeshing alone, to within a fraction of a voxel.
+  EXPECT_LT(with.hausdorff, plain.stats.hausdorff + 0.25 * c.input.voxel);
+  EXPECT_LT(with.mean_distance, plain.stats.mean_distance + 0.05 * c.input.voxel);
+  EXPECT_NEAR(double(with.vertices_out), double(plain.stats.vertices_out),
+              0.15 * double(plain.stats.vertices_out)) << "about the target's vertex count";
+  // Topology kept (the final check would have thrown; asserted here on the mesh itself).
+  mesh::ReportOptions ro;
+  ro.self_intersections = false;
+  const auto r = mesh::report(c.output, nullptr, ro);
+  ASSERT_TRUE(r.genus.has_value());
+  EXPECT_EQ(*r.genus, 0);
+  EXPECT_EQ(r.components, 1);
+}
+
+TEST(ConditioningTest, GivesTheSameSurfaceForAnyThreadCount) {
+  const auto& c = tree_case();
+  conditioning::Options o;
+  o.voxel_size = c.input.voxel;
+  StageContext one, two;
+  one.threads = 1;
+  two.threads = 2;
+  const auto a = mesh::to_soup(conditioning::run(c.input.surface, o, one).mesh);
+  const auto b = mesh::to_soup(conditioning::run(c.input.surface, o, two).mesh);
+  ASSERT_EQ(a.points.size(), b.points.size());
+  ASSERT_EQ(a.faces, b.faces);
+  for (size_t i = 0; i < a.points.size(); ++i) ASSERT_EQ(a.points[i], b.points[i]) << i;
+  EXPECT_EQ(b.points, c.output.points) << "and the same as with all threads";
+}
+
+TEST(ConditioningTest, RunRejectsAnOpenOrSplitSurfaceNamingTheDefect) {
+  PolygonSoup open = sphere({0, 0, 0}, 3);
+  open.faces.pop_back();
+  const auto msg = invalid_input_message([&] { conditioning::run(open); });
+  EXPECT_NE(msg.find("not closed"), std::string::npos) << msg;
+  PolygonSoup two = sphere({0, 0, 0}, 3);
+  const PolygonSoup other = sphere({10, 0, 0}, 3);
+  const int32_t offset = int32_t(two.points.size());
+  two.points.insert(two.points.end(), other.points.begin(), other.points.end());
+  for (auto f : other.faces) {
+    for (auto& v : f) v += offset;
+    two.faces.push_back(f);
+  }
+  const auto two_msg = invalid_input_message([&] { conditioning::run(two); });
+  EXPECT_NE(two_msg.find("2 components"), std::string::npos) << two_msg;
 }
 
 TEST(ConditioningTest, RejectsATorusNamingTheGenus) {

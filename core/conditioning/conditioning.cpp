@@ -14,12 +14,19 @@
 #include <CGAL/Surface_mesh.h>
 #include <nlohmann/json.hpp>
 #include <spdlog/spdlog.h>
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+#include <tbb/parallel_invoke.h>
+#include <tbb/task_arena.h>
 
 #include <algorithm>
 #include <array>
 #include <chrono>
 #include <cmath>
+#include <ctime>
 #include <iterator>
+#include <limits>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -35,6 +42,11 @@ constexpr const char* kStage = "conditioning";
 
 double since(Clock::time_point start) {
   return std::chrono::duration<double>(Clock::now() - start).count();
+}
+
+// Process CPU seconds (all threads), for the debug log.
+double cpu_seconds() {
+  return double(std::clock()) / CLOCKS_PER_SEC;
 }
 
 // Fan-triangulates polygons and drops unreferenced points.
@@ -101,29 +113,154 @@ double mean_edge_length(const PolygonSoup& soup) {
   return count ? sum / double(count) : 0;  // interior edges are counted twice, evenly
 }
 
-// Taubin λ|μ smoothing [17] with uniform weights: x ← x + λ·Δx, then x ← x + μ·Δx per iteration.
-void smooth_taubin(PolygonSoup& soup, const Options& o, const StageContext& context) {
-  const size_t n = soup.points.size();
-  std::vector<std::vector<int32_t>> neighbours(n);
-  for (const auto& f : soup.faces)
-    for (size_t c = 0; c < f.size(); ++c) {
-      neighbours[size_t(f[c])].push_back(f[(c + 1) % f.size()]);
-      neighbours[size_t(f[(c + 1) % f.size()])].push_back(f[c]);
-    }
-  for (auto& list : neighbours) {
-    std::sort(list.begin(), list.end());
-    list.erase(std::unique(list.begin(), list.end()), list.end());
+// A compact closed triangle mesh: halfedge h = 3f + c runs from corner c of face f to corner
+// (c + 1) % 3, so `corner` is the face array and next/prev are implicit; `opposite` pairs them.
+// Built only for a closed, oriented, edge- and vertex-manifold surface (see build_closed_mesh).
+struct ClosedMesh {
+  std::vector<Eigen::Vector3d> points;
+  std::vector<int32_t> corner;    // 3F: origin vertex of halfedge h
+  std::vector<int32_t> opposite;  // 3F
+  std::vector<int32_t> outgoing;  // V: one halfedge leaving the vertex (-1: vertex removed)
+  std::vector<char> face_alive;   // F
+  int64_t live_vertices = 0, live_faces = 0;
+
+  static int32_t next(int32_t h) { return h % 3 == 2 ? h - 2 : h + 1; }
+  static int32_t prev(int32_t h) { return h % 3 == 0 ? h + 2 : h - 1; }
+  int32_t target(int32_t h) const { return corner[size_t(next(h))]; }
+  // The next halfedge leaving the same vertex (counter-clockwise around a closed manifold).
+  int32_t rotate(int32_t h) const { return opposite[size_t(prev(h))]; }
+};
+
+// What build_closed_mesh found wrong; empty when the soup is a closed oriented sphere.
+struct ClosedMeshDefects {
+  int64_t boundary_or_non_manifold_edges = 0;  // directed edges without exactly one opposite
+  int64_t non_manifold_vertices = 0;           // vertices with more than one fan
+  int64_t degenerate_faces = 0;
+  int64_t components = 0;
+  int64_t euler_characteristic = 0;
+  bool sphere() const {
+    return boundary_or_non_manifold_edges == 0 && non_manifold_vertices == 0 &&
+           degenerate_faces == 0 && components == 1 && euler_characteristic == 2;
   }
-  std::vector<Eigen::Vector3d> laplacian(n);
-  auto step = [&](double factor) {
-    for (size_t v = 0; v < n; ++v) {
-      Eigen::Vector3d mean = Eigen::Vector3d::Zero();
-      for (int32_t w : neighbours[v]) mean += soup.points[size_t(w)];
-      laplacian[v] = neighbours[v].empty() ? Eigen::Vector3d::Zero()
-                                           : Eigen::Vector3d(mean / double(neighbours[v].size()) -
-                                                             soup.points[v]);
+};
+
+// Halfedge connectivity of a triangle soup in O(F · valence), through per-vertex lists of the
+// outgoing halfedges (CSR). `defects` says whether it is a closed oriented 2-manifold sphere with
+// no degenerate face (area < 1e-12 mm² or a repeated vertex, as mesh::report counts them); the
+// mesh is only usable when defects.sphere().
+ClosedMesh build_closed_mesh(const PolygonSoup& soup, ClosedMeshDefects& defects) {
+  ClosedMesh m;
+  const size_t nv = soup.points.size(), nh = 3 * soup.faces.size();
+  m.points = soup.points;
+  m.corner.resize(nh);
+  for (size_t f = 0; f < soup.faces.size(); ++f)
+    for (size_t c = 0; c < 3; ++c) m.corner[3 * f + c] = soup.faces[f][c];
+  std::vector<int32_t> offset(nv + 1, 0), out(nh);
+  for (int32_t v : m.corner) ++offset[size_t(v) + 1];
+  for (size_t v = 0; v < nv; ++v) offset[v + 1] += offset[v];
+  {
+    std::vector<int32_t> fill(offset.begin(), offset.end() - 1);
+    for (size_t h = 0; h < nh; ++h) out[size_t(fill[size_t(m.corner[h])]++)] = int32_t(h);
+  }
+  m.opposite.assign(nh, -1);
+  for (size_t h = 0; h < nh; ++h) {
+    const int32_t a = m.corner[h], b = m.target(int32_t(h));
+    int found = 0, same = 0;
+    for (int32_t k = offset[size_t(b)]; k < offset[size_t(b) + 1]; ++k)
+      if (m.target(out[size_t(k)]) == a) {
+        m.opposite[h] = out[size_t(k)];
+        ++found;
+      }
+    for (int32_t k = offset[size_t(a)]; k < offset[size_t(a) + 1]; ++k)
+      same += m.target(out[size_t(k)]) == b;
+    if (found != 1 || same != 1) {
+      m.opposite[h] = -1;
+      ++defects.boundary_or_non_manifold_edges;
     }
-    for (size_t v = 0; v < n; ++v) soup.points[v] += factor * laplacian[v];
+  }
+  for (size_t f = 0; f < soup.faces.size(); ++f) {
+    const auto& p = soup.points;
+    const int32_t* v = &m.corner[3 * f];
+    if (v[0] == v[1] || v[1] == v[2] || v[2] == v[0] ||
+        0.5 * (p[size_t(v[1])] - p[size_t(v[0])]).cross(p[size_t(v[2])] - p[size_t(v[0])]).norm() <
+            1e-12)
+      ++defects.degenerate_faces;
+  }
+  if (defects.boundary_or_non_manifold_edges > 0) return m;
+  // One fan per vertex: rotating around it visits all its outgoing halfedges.
+  m.outgoing.assign(nv, -1);
+  int64_t used = 0;
+  for (size_t v = 0; v < nv; ++v) {
+    const int32_t degree = offset[v + 1] - offset[v];
+    if (degree == 0) continue;
+    ++used;
+    m.outgoing[v] = out[size_t(offset[v])];
+    int32_t steps = 0, h = m.outgoing[v];
+    do {
+      h = m.rotate(h);
+      ++steps;
+    } while (h != m.outgoing[v] && steps <= degree);
+    if (steps != degree) ++defects.non_manifold_vertices;
+  }
+  // Components over faces.
+  std::vector<char> seen(soup.faces.size(), 0);
+  std::vector<int32_t> stack;
+  for (size_t f0 = 0; f0 < soup.faces.size(); ++f0) {
+    if (seen[f0]) continue;
+    ++defects.components;
+    seen[f0] = 1;
+    stack.push_back(int32_t(f0));
+    while (!stack.empty()) {
+      const int32_t f = stack.back();
+      stack.pop_back();
+      for (int c = 0; c < 3; ++c) {
+        const int32_t g = m.opposite[size_t(3 * f + c)] / 3;
+        if (!seen[size_t(g)]) {
+          seen[size_t(g)] = 1;
+          stack.push_back(g);
+        }
+      }
+    }
+  }
+  defects.euler_characteristic = used - int64_t(nh / 2) + int64_t(soup.faces.size());
+  m.face_alive.assign(soup.faces.size(), 1);
+  m.live_vertices = used;
+  m.live_faces = int64_t(soup.faces.size());
+  return m;
+}
+
+// Taubin λ|μ smoothing [17] with uniform weights: x ← x + λ·Δx, then x ← x + μ·Δx per iteration.
+// Neighbours in CSR form; each step is a Jacobi update (every vertex reads the previous
+// positions), so the result does not depend on the thread count.
+void smooth_taubin(ClosedMesh& m, const Options& o, const StageContext& context) {
+  const size_t n = m.points.size();
+  std::vector<int32_t> offset(n + 1, 0), neighbours;
+  neighbours.reserve(m.corner.size());
+  for (size_t v = 0; v < n; ++v) {
+    if (m.outgoing[v] >= 0) {
+      int32_t h = m.outgoing[v];
+      do {
+        neighbours.push_back(m.target(h));
+        h = m.rotate(h);
+      } while (h != m.outgoing[v]);
+    }
+    offset[v + 1] = int32_t(neighbours.size());
+  }
+  std::vector<Eigen::Vector3d> moved(n);
+  auto step = [&](double factor) {
+    tbb::parallel_for(tbb::blocked_range<size_t>(0, n, 4096), [&](const auto& range) {
+      for (size_t v = range.begin(); v != range.end(); ++v) {
+        const int32_t b = offset[v], e = offset[v + 1];
+        if (b == e) {
+          moved[v] = m.points[v];
+          continue;
+        }
+        Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+        for (int32_t k = b; k < e; ++k) mean += m.points[size_t(neighbours[size_t(k)])];
+        moved[v] = m.points[v] + factor * (mean / double(e - b) - m.points[v]);
+      }
+    });
+    m.points.swap(moved);
   };
   for (int it = 0; it < o.smoothing_iterations; ++it) {
     context.cancel.throw_if_cancelled(kStage);
@@ -132,11 +269,343 @@ void smooth_taubin(PolygonSoup& soup, const Options& o, const StageContext& cont
   }
 }
 
+// Pre-pass before isotropic remeshing: collapses edges shorter than `low` to their midpoints, in
+// order of increasing length (ties by index, so deterministic), while
+//   - the link condition holds (the one-rings of both ends share exactly the two opposite
+//     vertices), so the topology is kept;
+//   - no edge of the merged star becomes longer than `high`;
+//   - no triangle of the star flips or turns by more than `max_turn` (cosine bound), and none
+//     becomes degenerate.
+// Marching tetrahedra leave many edges far shorter than a voxel; this brings the vertex count
+// near the target's at a fraction of the cost of CGAL's collapse step. Returns the collapses.
+int64_t collapse_short_edges(ClosedMesh& m, double low, double high, int passes) {
+  constexpr double kMinCosTurn = 0.2;  // ≈ 78°: a face may turn, not fold over
+  const double low2 = low * low, high2 = high * high;
+  int64_t total = 0;
+  std::vector<std::pair<double, int32_t>> candidates;
+  std::vector<int32_t> ring_a, ring_b, star;
+  for (int pass = 0; pass < passes; ++pass) {
+    candidates.clear();
+    for (size_t h = 0; h < m.corner.size(); ++h) {
+      if (!m.face_alive[h / 3] || int32_t(h) > m.opposite[h]) continue;
+      const double l2 = (m.points[size_t(m.corner[h])] - m.points[size_t(m.target(int32_t(h)))])
+                            .squaredNorm();
+      if (l2 < low2) candidates.emplace_back(l2, int32_t(h));
+    }
+    std::sort(candidates.begin(), candidates.end());
+    int64_t collapsed = 0;
+    for (const auto& [unused, h] : candidates) {
+      if (m.live_vertices <= 8) break;
+      if (!m.face_alive[size_t(h / 3)]) continue;
+      const int32_t a = m.corner[size_t(h)], b = m.target(h);
+      const Eigen::Vector3d pa = m.points[size_t(a)], pb = m.points[size_t(b)];
+      if ((pa - pb).squaredNorm() >= low2) continue;
+      const int32_t g = m.opposite[size_t(h)];
+      const int32_t c = m.corner[size_t(ClosedMesh::prev(h))],
+                    d = m.corner[size_t(ClosedMesh::prev(g))];
+      // One-rings (outgoing halfedges of a and b).
+      ring_a.clear();
+      ring_b.clear();
+      for (int32_t k = h;;) {
+        ring_a.push_back(k);
+        k = m.rotate(k);
+        if (k == h) break;
+      }
+      for (int32_t k = g;;) {
+        ring_b.push_back(k);
+        k = m.rotate(k);
+        if (k == g) break;
+      }
+      int shared = 0;
+      for (int32_t x : ring_a)
+        for (int32_t y : ring_b) shared += m.target(x) == m.target(y);
+      if (shared != 2) continue;  // link condition (c and d only)
+      const Eigen::Vector3d mid = 0.5 * (pa + pb);
+      // Faces of the star that survive: those around a and b except the two on the edge.
+      auto check = [&](const std::vector<int32_t>& ring) {
+        for (int32_t k : ring) {
+          const int32_t f = k / 3;
+          if (f == h / 3 || f == g / 3) continue;
+          const int32_t u = m.target(k), w = m.corner[size_t(ClosedMesh::prev(k))];
+          const Eigen::Vector3d& pu = m.points[size_t(u)];
+          const Eigen::Vector3d& pw = m.points[size_t(w)];
+          if ((pu - mid).squaredNorm() > high2) return false;
+          const Eigen::Vector3d& po = m.points[size_t(m.corner[size_t(k)])];
+          const Eigen::Vector3d before = (pu - po).cross(pw - po);
+          const Eigen::Vector3d after = (pu - mid).cross(pw - mid);
+          const double la = after.norm(), lb = before.norm();
+          if (!(la > 1e-6 * (pu - mid).squaredNorm() + 2e-12)) return false;
+          if (lb > 0 && before.dot(after) < kMinCosTurn * la * lb) return false;
+        }
+        return true;
+      };
+      if (!check(ring_a) || !check(ring_b)) continue;
+      // Collapse a → b: b moves to the midpoint, a and faces h/3, g/3 go.
+      const int32_t hn = ClosedMesh::next(h), hp = ClosedMesh::prev(h);
+      const int32_t gn = ClosedMesh::next(g), gp = ClosedMesh::prev(g);
+      const int32_t o1 = m.opposite[size_t(hn)], o2 = m.opposite[size_t(hp)];
+      const int32_t o3 = m.opposite[size_t(gn)], o4 = m.opposite[size_t(gp)];
+      for (int32_t k : ring_a) m.corner[size_t(k)] = b;
+      m.opposite[size_t(o1)] = o2;
+      m.opposite[size_t(o2)] = o1;
+      m.opposite[size_t(o3)] = o4;
+      m.opposite[size_t(o4)] = o3;
+      m.face_alive[size_t(h / 3)] = m.face_alive[size_t(g / 3)] = 0;
+      m.outgoing[size_t(a)] = -1;
+      m.outgoing[size_t(b)] = o2;
+      m.outgoing[size_t(c)] = o1;
+      m.outgoing[size_t(d)] = o3;
+      m.points[size_t(b)] = mid;
+      --m.live_vertices;
+      m.live_faces -= 2;
+      ++collapsed;
+    }
+    total += collapsed;
+    if (collapsed == 0) break;
+  }
+  return total;
+}
+
+// CGAL::Surface_mesh straight from the halfedge arrays (no soup orientation or map lookups).
+SurfaceMesh to_surface_mesh(const ClosedMesh& m) {
+  using VI = SurfaceMesh::Vertex_index;
+  using HI = SurfaceMesh::Halfedge_index;
+  SurfaceMesh sm;
+  sm.reserve(SurfaceMesh::size_type(m.live_vertices),
+             SurfaceMesh::size_type(3 * m.live_faces / 2), SurfaceMesh::size_type(m.live_faces));
+  std::vector<VI> vmap(m.points.size());
+  for (size_t v = 0; v < m.points.size(); ++v)
+    if (m.outgoing[v] >= 0) vmap[v] = sm.add_vertex(Point(m.points[v].x(), m.points[v].y(),
+                                                          m.points[v].z()));
+  std::vector<HI> hmap(m.corner.size());
+  for (size_t h = 0; h < m.corner.size(); ++h) {
+    if (!m.face_alive[h / 3] || int32_t(h) > m.opposite[h]) continue;
+    const HI e = sm.add_edge();
+    hmap[h] = e;
+    hmap[size_t(m.opposite[h])] = sm.opposite(e);
+    sm.set_target(e, vmap[size_t(m.target(int32_t(h)))]);
+    sm.set_target(sm.opposite(e), vmap[size_t(m.corner[h])]);
+  }
+  for (size_t f = 0; f < m.face_alive.size(); ++f) {
+    if (!m.face_alive[f]) continue;
+    const auto fi = sm.add_face();
+    sm.set_halfedge(fi, hmap[3 * f]);
+    for (size_t c = 0; c < 3; ++c) {
+      sm.set_face(hmap[3 * f + c], fi);
+      sm.set_next(hmap[3 * f + c], hmap[3 * f + (c + 1) % 3]);
+    }
+  }
+  for (size_t v = 0; v < m.points.size(); ++v)
+    if (m.outgoing[v] >= 0)
+      sm.set_halfedge(vmap[v], hmap[size_t(ClosedMesh::prev(m.outgoing[v]))]);
+  return sm;
+}
+
 int64_t count_self_intersections(const SurfaceMesh& sm) {
   std::vector<std::pair<SurfaceMesh::Face_index, SurfaceMesh::Face_index>> pairs;
   PMP::self_intersections<CGAL::Parallel_if_available_tag>(faces(sm), sm,
                                                           std::back_inserter(pairs));
   return int64_t(pairs.size());
+}
+
+// The point of triangle abc closest to p (Ericson, Real-Time Collision Detection, §5.1.5).
+Eigen::Vector3d closest_on_triangle(const Eigen::Vector3d& p, const Eigen::Vector3d& a,
+                                    const Eigen::Vector3d& b, const Eigen::Vector3d& c) {
+  const Eigen::Vector3d ab = b - a, ac = c - a, ap = p - a;
+  const double d1 = ab.dot(ap), d2 = ac.dot(ap);
+  if (d1 <= 0 && d2 <= 0) return a;
+  const Eigen::Vector3d bp = p - b;
+  const double d3 = ab.dot(bp), d4 = ac.dot(bp);
+  if (d3 >= 0 && d4 <= d3) return b;
+  const double vc = d1 * d4 - d3 * d2;
+  if (vc <= 0 && d1 >= 0 && d3 <= 0) return a + d1 / (d1 - d3) * ab;
+  const Eigen::Vector3d cp = p - c;
+  const double d5 = ab.dot(cp), d6 = ac.dot(cp);
+  if (d6 >= 0 && d5 <= d6) return c;
+  const double vb = d5 * d2 - d1 * d6;
+  if (vb <= 0 && d2 >= 0 && d6 <= 0) return a + d2 / (d2 - d6) * ac;
+  const double va = d3 * d6 - d5 * d4;
+  if (va <= 0 && d4 - d3 >= 0 && d5 - d6 >= 0)
+    return b + (d4 - d3) / ((d4 - d3) + (d5 - d6)) * (c - b);
+  const double denom = 1 / (va + vb + vc);
+  return a + ab * (vb * denom) + ac * (vc * denom);
+}
+
+// Closest-point distance queries on a triangle surface: a bounding-volume hierarchy (median
+// split along the longest axis of the centroids, leaves of up to 4 triangles), searched nearest
+// child first. Plain double arithmetic: a distance, not a predicate, so no exact kernel is needed;
+// ~10× cheaper per query than CGAL's AABB tree with Epick here.
+class TriangleTree {
+ public:
+  explicit TriangleTree(const PolygonSoup& soup) {
+    const size_t n = soup.faces.size();
+    items_.resize(n);
+    for (size_t i = 0; i < n; ++i) {
+      const auto& f = soup.faces[i];
+      const Eigen::Vector3d c =
+          (soup.points[size_t(f[0])] + soup.points[size_t(f[1])] + soup.points[size_t(f[2])]) / 3;
+      items_[i] = {{float(c.x()), float(c.y()), float(c.z())}, int32_t(i)};
+    }
+    nodes_.reserve(n / 2 + 1);
+    triangles_.resize(n);
+    build(soup, 0, int32_t(n));
+    items_ = {};
+  }
+
+  double distance(const Eigen::Vector3d& q) const { return (closest_point(q) - q).norm(); }
+
+  Eigen::Vector3d closest_point(const Eigen::Vector3d& q) const {
+    double best = std::numeric_limits<double>::infinity();
+    Eigen::Vector3d closest = q;
+    std::array<std::pair<int32_t, double>, 96> stack;
+    int top = 0;
+    stack[top++] = {0, box_distance(nodes_[0], q)};
+    while (top > 0) {
+      const auto [index, d] = stack[--top];
+      if (d >= best) continue;
+      const Node& node = nodes_[size_t(index)];
+      if (node.count > 0) {
+        for (int32_t i = node.first; i < node.first + node.count; ++i) {
+          const auto& t = triangles_[size_t(i)];
+          const Eigen::Vector3d x = closest_on_triangle(q, t[0], t[1], t[2]);
+          const double d2 = (x - q).squaredNorm();
+          if (d2 < best) {
+            best = d2;
+            closest = x;
+          }
+        }
+        continue;
+      }
+      const int32_t l = index + 1, r = node.first;  // left child follows its parent
+      const double dl = box_distance(nodes_[size_t(l)], q), dr = box_distance(nodes_[size_t(r)], q);
+      if (dl < dr) {
+        if (dr < best) stack[top++] = {r, dr};
+        if (dl < best) stack[top++] = {l, dl};
+      } else {
+        if (dl < best) stack[top++] = {l, dl};
+        if (dr < best) stack[top++] = {r, dr};
+      }
+    }
+    return closest;
+  }
+
+ private:
+  struct Node {
+    Eigen::Vector3d lo, hi;
+    int32_t first = 0;  // leaf: first triangle; inner node: right child (left is the next node)
+    int32_t count = 0;  // triangles in a leaf; 0 for an inner node
+  };
+
+  static double box_distance(const Node& n, const Eigen::Vector3d& q) {
+    return (n.lo - q).cwiseMax(q - n.hi).cwiseMax(0.0).squaredNorm();
+  }
+
+  // Splits items [begin, end) at the median centroid along the longest axis of their centroids;
+  // a leaf copies its triangles into triangles_ in tree order. Boxes are merged bottom-up.
+  void build(const PolygonSoup& soup, int32_t begin, int32_t end) {
+    const size_t index = nodes_.size();
+    nodes_.emplace_back();
+    if (end - begin <= 4) {
+      Eigen::Vector3d lo = Eigen::Vector3d::Constant(std::numeric_limits<double>::infinity());
+      Eigen::Vector3d hi = -lo;
+      for (int32_t i = begin; i < end; ++i) {
+        const auto& f = soup.faces[size_t(items_[size_t(i)].id)];
+        for (int c = 0; c < 3; ++c) {
+          const Eigen::Vector3d& p = soup.points[size_t(f[size_t(c)])];
+          triangles_[size_t(i)][size_t(c)] = p;
+          lo = lo.cwiseMin(p);
+          hi = hi.cwiseMax(p);
+        }
+      }
+      nodes_[index] = {lo, hi, begin, end - begin};
+      return;
+    }
+    float lo[3] = {items_[size_t(begin)].c[0], items_[size_t(begin)].c[1],
+                   items_[size_t(begin)].c[2]};
+    float hi[3] = {lo[0], lo[1], lo[2]};
+    for (int32_t i = begin; i < end; ++i)
+      for (int k = 0; k < 3; ++k) {
+        lo[k] = std::min(lo[k], items_[size_t(i)].c[k]);
+        hi[k] = std::max(hi[k], items_[size_t(i)].c[k]);
+      }
+    const int axis = hi[0] - lo[0] >= std::max(hi[1] - lo[1], hi[2] - lo[2]) ? 0
+                     : hi[1] - lo[1] >= hi[2] - lo[2]                         ? 1
+                                                                              : 2;
+    const int32_t mid = begin + (end - begin) / 2;
+    std::nth_element(items_.begin() + begin, items_.begin() + mid, items_.begin() + end,
+                     [axis](const Item& x, const Item& y) {
+                       return x.c[axis] < y.c[axis] || (x.c[axis] == y.c[axis] && x.id < y.id);
+                     });
+    build(soup, begin, mid);
+    const int32_t right = int32_t(nodes_.size());
+    build(soup, mid, end);
+    const Node& l = nodes_[index + 1];
+    const Node& r = nodes_[size_t(right)];
+    nodes_[index] = {l.lo.cwiseMin(r.lo), l.hi.cwiseMax(r.hi), right, 0};
+  }
+
+  struct Item {
+    float c[3];  // centroid, the split key
+    int32_t id;  // face
+  };
+  std::vector<Item> items_;
+  std::vector<std::array<Eigen::Vector3d, 3>> triangles_;
+  std::vector<Node> nodes_;
+};
+
+// Distances between the output and the input, sampled more sparsely than mesh::distance (which
+// samples each triangle k×k times, ~2.5M queries on paper-scale, ~5 CPU s):
+//   to the input:   the output's vertices and face centroids; the mean is area-weighted over the
+//                   centroids;
+//   from the input: the input's vertices (marching-tetrahedra output is finer than the target, so
+//                   any input point is within one input edge of a sample).
+// The samples are cut into fixed chunks whose partial sums are added in order, so the figures do
+// not depend on the thread count.
+struct Distances {
+  double to_max = 0, to_mean = 0, from_max = 0;
+};
+
+Distances sampled_distances(const PolygonSoup& out, const PolygonSoup& in) {
+  std::optional<TriangleTree> out_tree, in_tree;
+  tbb::parallel_invoke([&] { out_tree.emplace(out); }, [&] { in_tree.emplace(in); });
+  struct Partial {
+    double max = 0, weighted = 0, weight = 0;
+  };
+  constexpr size_t kChunk = 2048;
+  // Samples 0..n-1 of one direction; sample(i) returns {point, weight (0: max only)}.
+  auto measure = [&](const TriangleTree& tree, size_t n, auto&& sample) {
+    const size_t chunks = (n + kChunk - 1) / kChunk;
+    std::vector<Partial> partial(chunks);
+    tbb::parallel_for(size_t(0), chunks, [&](size_t c) {
+      Partial p;
+      for (size_t i = c * kChunk; i < std::min(n, (c + 1) * kChunk); ++i) {
+        const auto [q, w] = sample(i);
+        const double d = tree.distance(q);
+        p.max = std::max(p.max, d);
+        p.weighted += w * d;
+        p.weight += w;
+      }
+      partial[c] = p;
+    });
+    Partial all;
+    for (const auto& p : partial) {
+      all.max = std::max(all.max, p.max);
+      all.weighted += p.weighted;
+      all.weight += p.weight;
+    }
+    return all;
+  };
+  const size_t nv = out.points.size();
+  const Partial to = measure(*in_tree, nv + out.faces.size(), [&](size_t i) {
+    if (i < nv) return std::pair{out.points[i], 0.0};
+    const auto& f = out.faces[i - nv];
+    const auto &a = out.points[size_t(f[0])], &b = out.points[size_t(f[1])],
+               &c = out.points[size_t(f[2])];
+    return std::pair{Eigen::Vector3d((a + b + c) / 3), 0.5 * (b - a).cross(c - a).norm()};
+  });
+  const Partial from = measure(*out_tree, in.points.size(),
+                               [&](size_t i) { return std::pair{in.points[i], 0.0}; });
+  return {to.max, to.weight > 0 ? to.weighted / to.weight : 0, from.max};
 }
 
 void validate_options(const Options& o) {
@@ -153,6 +622,10 @@ void validate_options(const Options& o) {
     throw InvalidInput(kStage, "smoothing_mu must be in (-1, -smoothing_lambda)");
   if (o.remeshing_iterations < 1 || o.remeshing_iterations > 100)
     throw InvalidInput(kStage, "remeshing_iterations must be in [1, 100]");
+  if (o.relaxation_steps < 0 || o.relaxation_steps > 100)
+    throw InvalidInput(kStage, "relaxation_steps must be in [0, 100]");
+  if (!(o.collapse_below >= 0 && o.collapse_below <= 0.8))
+    throw InvalidInput(kStage, "collapse_below must be in [0, 0.8] (a fraction of the target)");
 }
 
 // The invariants of DESIGN §1 conditioning, on the raw soup; `what` names the input or output.
@@ -184,82 +657,135 @@ mesh::Report topology(const PolygonSoup& soup) {
   return mesh::report(soup, nullptr, ro);
 }
 
-}  // namespace
 
-Result run(const PolygonSoup& surface, const Options& options, const StageContext& context) {
+bool is_triangle_soup_without_unused_points(const PolygonSoup& soup) {
+  std::vector<char> used(soup.points.size(), 0);
+  for (const auto& f : soup.faces) {
+    if (f.size() != 3) return false;
+    for (int32_t v : f) {
+      if (v < 0 || size_t(v) >= used.size()) return false;
+      used[size_t(v)] = 1;
+    }
+  }
+  return std::all_of(used.begin(), used.end(), [](char u) { return u != 0; });
+}
+
+Result run_in_arena(const PolygonSoup& surface, const Options& options,
+                    const StageContext& context) {
   const auto start = Clock::now();
+  std::vector<std::pair<const char*, double>> cpu{{"start", cpu_seconds()}};
+  auto cpu_mark = [&](const char* step) { cpu.emplace_back(step, cpu_seconds()); };
   validate_options(options);
   Result result;
   Stats& s = result.stats;
-  PolygonSoup input = triangles_only(surface);
+  auto checks = Clock::now();
+  std::optional<PolygonSoup> triangulated;
+  if (!is_triangle_soup_without_unused_points(surface)) triangulated = triangles_only(surface);
+  const PolygonSoup& input = triangulated ? *triangulated : surface;
   s.vertices_in = int64_t(input.points.size());
   s.faces_in = int64_t(input.faces.size());
-  auto checks = Clock::now();
-  expect_sphere(topology(input), "input surface", false);
+  // Fast path: the halfedge build proves a closed oriented manifold sphere; anything else goes
+  // through mesh::report for a message that names the defect.
+  ClosedMeshDefects defects;
+  ClosedMesh m = build_closed_mesh(input, defects);
+  if (!defects.sphere()) {
+    expect_sphere(topology(input), "input surface", false);
+    throw InvalidInput(kStage, "input surface is not a closed oriented 2-manifold sphere");
+  }
   s.seconds_checks += since(checks);
+  cpu_mark("input check");
   context.progress(0.05, "smoothing");
 
   // 1. Taubin smoothing [17].
   auto t = Clock::now();
-  PolygonSoup smoothed = input;
-  smooth_taubin(smoothed, options, context);
+  smooth_taubin(m, options, context);
   s.seconds_smoothing = since(t);
+  cpu_mark("smoothing");
 
-  // 2. Isotropic remeshing [18] to the target edge length.
+  // 2. Isotropic remeshing [18] to the target edge length, after collapsing the short edges.
   s.target_edge_length_automatic = !options.target_edge_length;
   s.target_edge_length = options.target_edge_length ? *options.target_edge_length
                          : options.voxel_size > 0    ? options.voxel_size
                                                      : mean_edge_length(input);
-  context.progress(0.15, "remeshing");
+  context.progress(0.1, "collapsing short edges");
   t = Clock::now();
-  SurfaceMesh sm = to_surface_mesh(smoothed);
-  checks = Clock::now();
-  if (options.check_self_intersections) s.self_intersections_in = count_self_intersections(
-      to_surface_mesh(input));
-  s.seconds_checks += since(checks);
-  t += Clock::now() - checks;
-  for (int it = 0; it < options.remeshing_iterations; ++it) {
-    context.cancel.throw_if_cancelled(kStage);
-    PMP::isotropic_remeshing(faces(sm), s.target_edge_length, sm,
-                             PMP::parameters::number_of_iterations(1)
-                                 .number_of_relaxation_steps(3)
-                                 .protect_constraints(false));
-    context.progress(0.15 + 0.6 * (it + 1) / options.remeshing_iterations, "remeshing");
-  }
+  if (options.collapse_below > 0)
+    s.short_edges_collapsed =
+        collapse_short_edges(m, options.collapse_below * s.target_edge_length,
+                             4.0 / 3.0 * s.target_edge_length, 3);
+  s.seconds_collapse = since(t);
+  cpu_mark("collapse");
+  context.cancel.throw_if_cancelled(kStage);
+  context.progress(0.2, "remeshing");
+  t = Clock::now();
+  SurfaceMesh sm = to_surface_mesh(m);
+  m = ClosedMesh();
+  PMP::isotropic_remeshing(faces(sm), s.target_edge_length, sm,
+                           PMP::parameters::number_of_iterations(
+                               unsigned(options.remeshing_iterations))
+                               .number_of_relaxation_steps(unsigned(options.relaxation_steps))
+                               .protect_constraints(false));
   sm.collect_garbage();
   s.seconds_remeshing = since(t);
+  cpu_mark("remeshing");
+  context.cancel.throw_if_cancelled(kStage);
 
   // 3. Checks: topology, self-intersections, distance to the input.
+  context.progress(0.75, "checking");
   checks = Clock::now();
+  if (options.check_self_intersections) {
+    // Only an output with intersecting pairs needs the input's count to compare against.
+    s.self_intersections_out = count_self_intersections(sm);
+    if (s.self_intersections_out > 0) {
+      ClosedMeshDefects unused;
+      s.self_intersections_in = count_self_intersections(
+          to_surface_mesh(build_closed_mesh(input, unused)));
+      if (s.self_intersections_out > s.self_intersections_in)
+        throw InternalError(kStage, "remeshing introduced self-intersections: " +
+                                        std::to_string(s.self_intersections_in) + " before, " +
+                                        std::to_string(s.self_intersections_out) + " after");
+    }
+  }
   PolygonSoup out = to_soup(sm);
   expect_sphere(topology(out), "remeshed surface", true);
-  if (options.check_self_intersections) {
-    s.self_intersections_out = count_self_intersections(sm);
-    if (s.self_intersections_out > s.self_intersections_in)
-      throw InternalError(kStage, "remeshing introduced self-intersections: " +
-                                      std::to_string(s.self_intersections_in) + " before, " +
-                                      std::to_string(s.self_intersections_out) + " after");
-  }
+  s.seconds_self_intersections = since(checks);
+  cpu_mark("topology+self-intersections");
+  s.seconds_checks += s.seconds_self_intersections;
   context.cancel.throw_if_cancelled(kStage);
   context.progress(0.85, "distance to input");
-  const mesh::DistanceReport d = mesh::distance(out, input);
-  s.hausdorff_to_input = d.hausdorff_to_ref;
-  s.hausdorff_from_input = d.hausdorff_from_ref;
-  s.hausdorff = d.hausdorff;
-  s.mean_distance = d.mean_to_ref;
-  s.seconds_checks += since(checks);
+  t = Clock::now();
+  const Distances d = sampled_distances(out, input);
+  s.hausdorff_to_input = d.to_max;
+  s.hausdorff_from_input = d.from_max;
+  s.hausdorff = std::max(d.to_max, d.from_max);
+  s.mean_distance = d.to_mean;
+  s.seconds_distance = since(t);
+  cpu_mark("distance");
+  s.seconds_checks += s.seconds_distance;
 
   s.vertices_out = int64_t(out.points.size());
   s.faces_out = int64_t(out.faces.size());
   s.mean_edge_length = mean_edge_length(out);
   result.mesh = mesh::to_trimesh(out);
   s.seconds = since(start);
+  cpu_mark("output");
+  std::string cpu_text;
+  for (size_t i = 1; i < cpu.size(); ++i)
+    cpu_text += fmt::format(" {} {:.2f}", cpu[i].first, cpu[i].second - cpu[i - 1].second);
+  spdlog::debug("conditioning: CPU seconds:{}", cpu_text);
   spdlog::debug("conditioning: {} -> {} vertices, target {:.3f} mm, mean edge {:.3f} mm, "
                 "Hausdorff {:.3f} mm, {:.2f} s",
                 s.vertices_in, s.vertices_out, s.target_edge_length, s.mean_edge_length,
                 s.hausdorff, s.seconds);
   context.progress(1, "conditioned");
   return result;
+}
+
+}  // namespace
+
+Result run(const PolygonSoup& surface, const Options& options, const StageContext& context) {
+  tbb::task_arena arena(context.threads > 0 ? context.threads : tbb::task_arena::automatic);
+  return arena.execute([&] { return run_in_arena(surface, options, context); });
 }
 
 SurfaceRepair prepare_surface(const PolygonSoup& surface, const StageContext& context) {
@@ -341,6 +867,10 @@ nlohmann::json to_json(const Stats& s) {
           {"seconds_smoothing", s.seconds_smoothing},
           {"seconds_remeshing", s.seconds_remeshing},
           {"seconds_checks", s.seconds_checks},
+          {"seconds_collapse", s.seconds_collapse},
+          {"seconds_self_intersections", s.seconds_self_intersections},
+          {"seconds_distance", s.seconds_distance},
+          {"short_edges_collapsed", s.short_edges_collapsed},
           {"seconds", s.seconds}};
 }
 

@@ -4,11 +4,15 @@
 //   1. Taubin λ|μ smoothing (uniform Laplacian, λ = 0.5, μ = −0.53): a low-pass filter that,
 //      unlike plain Laplacian smoothing, does not shrink the surface, so thin vessels keep their
 //      radius while the marching-tetrahedra staircase is removed.
-//   2. Isotropic remeshing (Botsch & Kobbelt 2004, CGAL::Polygon_mesh_processing::
+//   2. Short-edge pre-pass: edges < collapse_below × target collapse to their midpoints (link
+//      condition, no flip, no edge > 4/3 target), so CGAL does not start from ~900k slivers.
+//   3. Isotropic remeshing (Botsch & Kobbelt 2004, CGAL::Polygon_mesh_processing::
 //      isotropic_remeshing): split long / collapse short edges, flip to valence 6, tangential
 //      relaxation with projection back onto the smoothed surface, to `target_edge_length`.
-//   3. Checks: closed, 2-manifold, one component, genus 0 (mesh::report), and no more
-//      self-intersecting triangle pairs than the input had.
+//   4. Checks: closed, 2-manifold, one component, genus 0 (mesh::report), and no more
+//      self-intersecting triangle pairs than the input had (the output is counted; the input
+//      only when the output has any). Distances to the input (vertex/centroid samples).
+// The result does not depend on StageContext::threads (see docs/conditioning-skeleton.md).
 //
 // Target edge length (mm), when Options::target_edge_length is unset ("auto"):
 //   voxel_size > 0 (the surface came from a volume): target = voxel_size (the mean spacing);
@@ -31,8 +35,10 @@ struct Options {
   int smoothing_iterations = 10;   // Taubin λ|μ pairs; 0 disables smoothing
   double smoothing_lambda = 0.5;   // Taubin shrink step, (0, 1)
   double smoothing_mu = -0.53;     // Taubin inflate step, < −λ
-  int remeshing_iterations = 3;    // isotropic remeshing rounds (split, collapse, flip, relax)
-  bool check_self_intersections = true;  // count intersecting triangle pairs before and after
+  double collapse_below = 0.6;     // pre-pass: collapse edges < this × target first; 0 = off
+  int remeshing_iterations = 2;    // isotropic remeshing rounds (split, collapse, flip, relax)
+  int relaxation_steps = 3;        // tangential relaxation steps per round
+  bool check_self_intersections = true;  // count intersecting pairs of the output (and input)
 };
 
 struct Stats {
@@ -41,13 +47,17 @@ struct Stats {
   double target_edge_length = 0;   // mm, the value used
   bool target_edge_length_automatic = false;
   double mean_edge_length = 0;     // mm, of the output
+  // Sampled: output vertices and face centroids → input; input vertices → output.
   double hausdorff_to_input = 0;   // one-sided: max over the output of the distance to the input
   double hausdorff_from_input = 0; // one-sided: max over the input of the distance to the output
   double hausdorff = 0;            // two-sided
-  double mean_distance = 0;        // mean distance of the output to the input, mm
-  int64_t self_intersections_in = -1;   // -1 when not checked
+  double mean_distance = 0;        // mean distance of the output to the input, mm (area-weighted)
+  int64_t self_intersections_in = -1;   // -1 when not counted (not needed: the output has none)
   int64_t self_intersections_out = -1;
-  double seconds_smoothing = 0, seconds_remeshing = 0, seconds_checks = 0;
+  int64_t short_edges_collapsed = 0;    // by the pre-pass
+  double seconds_smoothing = 0, seconds_collapse = 0, seconds_remeshing = 0;
+  double seconds_checks = 0;       // topology, self-intersections and distance together
+  double seconds_self_intersections = 0, seconds_distance = 0;
   double seconds = 0;
 };
 

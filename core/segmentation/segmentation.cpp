@@ -10,6 +10,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <limits>
 #include <numbers>
 #include <optional>
 #include <string>
@@ -298,6 +299,36 @@ std::vector<Eigen::Vector3d> skeleton_between(const skeleton::Skeleton& s, const
   return line;
 }
 
+// A tube's wall lies about one radius from its skeleton; a vertex farther than this many radii
+// (plus one edge length) belongs to a side branch the skeleton does not have (pruned as a bump, or
+// lost by the contraction). The tube mesher would replace such a branch by a plain tube wall.
+constexpr double kSideBranchFactor = 1.5;
+
+// Whether a vertex of `faces` lies farther than kSideBranchFactor local radii (plus h) from the
+// chain's polyline; the local radius is that of the nearest polyline segment.
+bool has_side_branch(const TriMesh& m, const std::vector<int32_t>& faces, const Chain& chain,
+                     double h) {
+  const auto& line = chain.polyline;
+  for (int32_t f : faces)
+    for (auto v : m.fv_range(m.face_handle(f))) {
+      const Eigen::Vector3d p = to_eigen(m.point(v));
+      double nearest = std::numeric_limits<double>::infinity(), radius = 0;
+      for (size_t i = 0; i + 1 < line.size(); ++i) {
+        const Eigen::Vector3d ab = line[i + 1] - line[i];
+        const double t = ab.squaredNorm() > 0
+                             ? std::clamp((p - line[i]).dot(ab) / ab.squaredNorm(), 0.0, 1.0)
+                             : 0.0;
+        const double d = (p - line[i] - t * ab).norm();
+        if (d < nearest) {
+          nearest = d;
+          radius = std::max(chain.radii[i], chain.radii[i + 1]);
+        }
+      }
+      if (nearest > kSideBranchFactor * radius + h) return true;
+    }
+  return false;
+}
+
 const char* kind_name(Kind k) {
   switch (k) {
     case Kind::kTube: return "tube";
@@ -451,6 +482,13 @@ Result run(const TriMesh& mesh, const skeleton::Skeleton& skeleton, const Option
                                       locations[size_t(seg.interfaces[1])]);
       for (size_t i = 1; i < seg.skeleton.size(); ++i)
         seg.length += (seg.skeleton[i] - seg.skeleton[i - 1]).norm();
+      const auto& chain = plan.chains[size_t(result.interfaces[size_t(seg.interfaces[0])].chain)];
+      if (has_side_branch(m, seg.faces, chain, h)) {
+        seg.kind = Kind::kJunction;  // a vessel the skeleton lacks branches off here
+        ++stats.tubes_with_branches;
+      }
+    }
+    if (seg.kind == Kind::kTube) {
       ++stats.tubes;
     } else if (seg.kind == Kind::kEndpoint) {
       ++stats.endpoints;
@@ -535,7 +573,8 @@ nlohmann::json to_json(const Stats& s) {
           {"cuts_planned", s.cuts_planned},   {"cuts_applied", s.cuts_applied},
           {"cuts_moved", s.cuts_moved},       {"cuts_dropped", s.cuts_dropped},
           {"tubes", s.tubes},                 {"junctions", s.junctions},
-          {"endpoints", s.endpoints},         {"edges_split", s.edges_split}};
+          {"endpoints", s.endpoints},         {"edges_split", s.edges_split},
+          {"tubes_with_branches", s.tubes_with_branches}};
 }
 
 }  // namespace angiomesh::segmentation

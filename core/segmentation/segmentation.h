@@ -32,7 +32,9 @@
 //   (k = 2 interfaces, a topological cylinder, χ = 0); an endpoint cap has k = 1 (a disk); every
 //   other segment is a junction (a sphere with k holes, χ = 2 − k; k = 0 when no cut survives).
 //   A junction can have k = 2: an endpoint merged into a junction close to it leaves the merged set
-//   with two cuts, and that segment is an elbow with a blind end, not a tube.
+//   with two cuts, and that segment is an elbow with a blind end, not a tube; and a chain segment
+//   whose surface reaches farther than 1.5 r + h from its skeleton carries a side branch the
+//   skeleton lacks, and is a junction too (Stats::tubes_with_branches).
 #include "angiomesh/mesh/mesh.h"
 #include "angiomesh/skeleton/skeleton.h"
 #include "angiomesh/util/progress.h"
@@ -108,6 +110,10 @@ struct Stats {
   int64_t cuts_planned = 0, cuts_applied = 0, cuts_moved = 0, cuts_dropped = 0;
   int64_t tubes = 0, junctions = 0, endpoints = 0;
   int64_t edges_split = 0;  // mesh edges split by the loops (= interface vertices)
+  // Chain segments with a side branch the skeleton lacks (a vertex farther than 1.5 r + h from
+  // the tube's skeleton): labelled junction, so the branch keeps its triangles instead of being
+  // replaced by a plain tube wall.
+  int64_t tubes_with_branches = 0;
   double seconds = 0;
 };
 
