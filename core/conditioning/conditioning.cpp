@@ -696,64 +696,93 @@ Result run_in_arena(const PolygonSoup& surface, const Options& options,
   cpu_mark("input check");
   context.progress(0.05, "smoothing");
 
-  // 1. Taubin smoothing [17].
-  auto t = Clock::now();
-  smooth_taubin(m, options, context);
-  s.seconds_smoothing = since(t);
-  cpu_mark("smoothing");
-
-  // 2. Isotropic remeshing [18] to the target edge length, after collapsing the short edges.
   s.target_edge_length_automatic = !options.target_edge_length;
   s.target_edge_length = options.target_edge_length ? *options.target_edge_length
                          : options.voxel_size > 0    ? options.voxel_size
                                                      : mean_edge_length(input);
-  context.progress(0.1, "collapsing short edges");
-  t = Clock::now();
-  if (options.collapse_below > 0)
-    s.short_edges_collapsed =
-        collapse_short_edges(m, options.collapse_below * s.target_edge_length,
-                             4.0 / 3.0 * s.target_edge_length, 3);
-  s.seconds_collapse = since(t);
-  cpu_mark("collapse");
-  context.cancel.throw_if_cancelled(kStage);
-  context.progress(0.2, "remeshing");
-  t = Clock::now();
-  SurfaceMesh sm = to_surface_mesh(m);
-  m = ClosedMesh();
-  PMP::isotropic_remeshing(faces(sm), s.target_edge_length, sm,
-                           PMP::parameters::number_of_iterations(
-                               unsigned(options.remeshing_iterations))
-                               .number_of_relaxation_steps(unsigned(options.relaxation_steps))
-                               .protect_constraints(false));
-  sm.collect_garbage();
-  s.seconds_remeshing = since(t);
-  cpu_mark("remeshing");
-  context.cancel.throw_if_cancelled(kStage);
 
-  // 3. Checks: topology, self-intersections, distance to the input.
-  context.progress(0.75, "checking");
-  checks = Clock::now();
-  if (options.check_self_intersections) {
+  // Steps 1-2, then the self-intersection check of step 3, in up to three attempts. Where two
+  // vessels touch, the level set keeps their walls apart by a fraction of a voxel (topology
+  // control); smoothing and remeshing move vertices by more than that and can push one wall
+  // through the other (seen on AVM.nii.gz and aorta.mha). An output with new intersections is
+  // never handed on: the stage retries without smoothing, and then keeps the input surface as
+  // it is (valid by construction, only finer). Stats::fallback says which attempt was kept.
+  struct Attempt {
+    bool smooth, remesh;
+    const char* name;
+  };
+  static constexpr Attempt kAttempts[] = {{true, true, "none"},
+                                          {false, true, "remeshed without smoothing"},
+                                          {false, false, "input kept (no smoothing, no remeshing)"}};
+  SurfaceMesh sm;
+  for (size_t attempt = 0;; ++attempt) {
+    const Attempt& plan = kAttempts[attempt];
+    if (attempt > 0) m = build_closed_mesh(input, defects);
+    // 1. Taubin smoothing [17].
+    auto t = Clock::now();
+    if (plan.smooth) smooth_taubin(m, options, context);
+    s.seconds_smoothing += since(t);
+    cpu_mark("smoothing");
+
+    // 2. Isotropic remeshing [18] to the target edge length, after collapsing the short edges.
+    context.progress(0.1, "collapsing short edges");
+    t = Clock::now();
+    s.short_edges_collapsed = 0;
+    if (plan.remesh && options.collapse_below > 0)
+      s.short_edges_collapsed =
+          collapse_short_edges(m, options.collapse_below * s.target_edge_length,
+                               4.0 / 3.0 * s.target_edge_length, 3);
+    s.seconds_collapse += since(t);
+    cpu_mark("collapse");
+    context.cancel.throw_if_cancelled(kStage);
+    context.progress(0.2, "remeshing");
+    t = Clock::now();
+    sm = to_surface_mesh(m);
+    m = ClosedMesh();
+    if (plan.remesh) {
+      PMP::isotropic_remeshing(faces(sm), s.target_edge_length, sm,
+                               PMP::parameters::number_of_iterations(
+                                   unsigned(options.remeshing_iterations))
+                                   .number_of_relaxation_steps(unsigned(options.relaxation_steps))
+                                   .protect_constraints(false));
+      sm.collect_garbage();
+    }
+    s.seconds_remeshing += since(t);
+    cpu_mark("remeshing");
+    context.cancel.throw_if_cancelled(kStage);
+
+    // 3. Checks: self-intersections first (they decide the attempt), then topology, distance.
+    context.progress(0.75, "checking");
+    checks = Clock::now();
+    s.fallback = plan.name;
+    if (!options.check_self_intersections) break;
+    if (!plan.remesh) {  // the input itself: as many intersecting pairs as it had
+      s.self_intersections_out = s.self_intersections_in;
+      break;
+    }
     // Only an output with intersecting pairs needs the input's count to compare against.
     s.self_intersections_out = count_self_intersections(sm);
-    if (s.self_intersections_out > 0) {
+    if (s.self_intersections_out == 0) break;
+    if (s.self_intersections_in < 0) {
       ClosedMeshDefects unused;
-      s.self_intersections_in = count_self_intersections(
-          to_surface_mesh(build_closed_mesh(input, unused)));
-      if (s.self_intersections_out > s.self_intersections_in)
-        throw InternalError(kStage, "remeshing introduced self-intersections: " +
-                                        std::to_string(s.self_intersections_in) + " before, " +
-                                        std::to_string(s.self_intersections_out) + " after");
+      s.self_intersections_in =
+          count_self_intersections(to_surface_mesh(build_closed_mesh(input, unused)));
     }
+    if (s.self_intersections_out <= s.self_intersections_in) break;
+    spdlog::warn("conditioning: {} introduced self-intersections ({} before, {} after); "
+                 "trying again {}",
+                 attempt == 0 ? "smoothing and remeshing" : "remeshing", s.self_intersections_in,
+                 s.self_intersections_out, attempt == 0 ? "without smoothing" : "with the input kept");
+    s.seconds_self_intersections += since(checks);
   }
   PolygonSoup out = to_soup(sm);
   expect_sphere(topology(out), "remeshed surface", true);
-  s.seconds_self_intersections = since(checks);
+  s.seconds_self_intersections += since(checks);
   cpu_mark("topology+self-intersections");
   s.seconds_checks += s.seconds_self_intersections;
   context.cancel.throw_if_cancelled(kStage);
   context.progress(0.85, "distance to input");
-  t = Clock::now();
+  const auto t = Clock::now();
   const Distances d = sampled_distances(out, input);
   s.hausdorff_to_input = d.to_max;
   s.hausdorff_from_input = d.from_max;
@@ -871,6 +900,7 @@ nlohmann::json to_json(const Stats& s) {
           {"seconds_self_intersections", s.seconds_self_intersections},
           {"seconds_distance", s.seconds_distance},
           {"short_edges_collapsed", s.short_edges_collapsed},
+          {"fallback", s.fallback},
           {"seconds", s.seconds}};
 }
 

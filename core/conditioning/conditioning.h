@@ -26,6 +26,7 @@
 #include <nlohmann/json_fwd.hpp>
 #include <cstdint>
 #include <optional>
+#include <string>
 
 namespace angiomesh::conditioning {
 
@@ -46,6 +47,10 @@ struct Stats {
   int64_t vertices_out = 0, faces_out = 0;
   double target_edge_length = 0;   // mm, the value used
   bool target_edge_length_automatic = false;
+  // "none"; or, when smoothing and remeshing introduced self-intersections (touching vessels),
+  // the attempt that was kept: "remeshed without smoothing", "input kept (no smoothing, no
+  // remeshing)" (see conditioning.cpp, run_in_arena).
+  std::string fallback = "none";
   double mean_edge_length = 0;     // mm, of the output
   // Sampled: output vertices and face centroids → input; input vertices → output.
   double hausdorff_to_input = 0;   // one-sided: max over the output of the distance to the input

@@ -243,6 +243,21 @@ std::shared_ptr<PolygonSoup> pieces_soup(const std::vector<assembly::Piece>& pie
   return soup;
 }
 
+// A segment kept as its conditioned triangles, every vertex shared with the segmented mesh.
+assembly::Piece triangles_piece(const segmentation::Result& seg, int32_t segment) {
+  assembly::Piece piece;
+  piece.segment = segment;
+  piece.kind = int32_t(seg.segments[size_t(segment)].kind);
+  const TriMesh part = segmentation::extract(seg, segment, &piece.shared);
+  for (auto v : part.vertices()) piece.mesh.add_vertex(part.point(v));
+  for (auto f : part.faces()) {
+    std::vector<OpenMesh::VertexHandle> corners;
+    for (auto v : part.fv_range(f)) corners.emplace_back(v.idx());
+    piece.mesh.add_face(corners);
+  }
+  return piece;
+}
+
 // Stage 7. junction_mesher=triangles keeps each junction's and endpoint's conditioned triangles;
 // every vertex stays the segmented mesh's own, so the tubes meet them at the interface vertices.
 nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifact) {
@@ -254,17 +269,8 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
   for (size_t i = 0; i < seg.segments.size(); ++i) {
     ctx.cancel.throw_if_cancelled("junctions");
     if (seg.segments[i].kind == segmentation::Kind::kTube) continue;
-    assembly::Piece piece;
-    piece.segment = int32_t(i);
-    piece.kind = int32_t(seg.segments[i].kind);
-    const TriMesh part = segmentation::extract(seg, int32_t(i), &piece.shared);
-    for (auto v : part.vertices()) piece.mesh.add_vertex(part.point(v));
-    for (auto f : part.faces()) {
-      std::vector<OpenMesh::VertexHandle> corners;
-      for (auto v : part.fv_range(f)) corners.emplace_back(v.idx());
-      piece.mesh.add_face(corners);
-    }
-    faces += int64_t(part.n_faces());
+    assembly::Piece piece = triangles_piece(seg, int32_t(i));
+    faces += int64_t(piece.mesh.n_faces());
     ++junctions;
     s.pieces.push_back(std::move(piece));
   }
@@ -326,10 +332,25 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
   o.anisotropy = s.params.anisotropy;
   o.rotation_optimisation = s.params.rotation_optimisation;
   auto meshed = tubes::mesh_tubes(inputs, o, ctx);
-  int64_t quads = 0, triangles = 0, rings = 0, transitions = 0;
+  int64_t quads = 0, triangles = 0, rings = 0, transitions = 0, kept = 0;
   double before = 0, after = 0;
+  nlohmann::json kept_list = nlohmann::json::array();
   for (size_t t = 0; t < meshed.size(); ++t) {
     const auto& in = inputs[t];
+    // A tube mesh with an inverted quad (a bend much sharper than the ring spacing, a wall pinched
+    // by a touching vessel) is not handed on: that tube keeps its conditioned triangles, and the
+    // stats name it.
+    const auto check = mesh::report(mesh::to_soup(meshed[t].mesh), nullptr, {false});
+    if (check.inverted_faces > 0 || check.degenerate_faces > 0) {
+      spdlog::warn("tubes: tube segment {} has {} inverted and {} degenerate faces; kept as "
+                   "triangles", segment_of[t], check.inverted_faces, check.degenerate_faces);
+      kept_list.push_back({{"segment", segment_of[t]},
+                           {"inverted_faces", check.inverted_faces},
+                           {"degenerate_faces", check.degenerate_faces}});
+      s.pieces.push_back(triangles_piece(seg, segment_of[t]));
+      ++kept;
+      continue;
+    }
     assembly::Piece piece;
     piece.segment = segment_of[t];
     piece.kind = 0;
@@ -355,6 +376,8 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
   artifact.mesh = pieces_soup(s.pieces, 0);
   const double n = meshed.empty() ? 1.0 : double(meshed.size());
   return {{"tubes", meshed.size()},
+          {"kept_as_triangles", kept},
+          {"kept_as_triangles_segments", kept_list},
           {"quads", quads},
           {"triangles", triangles},
           {"rings", rings},
