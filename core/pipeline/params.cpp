@@ -65,7 +65,7 @@ const std::map<std::string, Spec>& specs() {
           p.cost_min = parse_double(k, v, 1e-9, 1.0);
         }}},
       {"target_edge_length",
-       {"auto | mm in [0.01, 100] (auto: 1.5 x the smallest voxel spacing)",
+       {"auto | mm in [0.01, 100] (auto: the mean voxel spacing; a surface file: its mean edge length)",
         [](Params& p, const std::string& k, const std::string& v) {
           if (v == "auto") p.target_edge_length.reset();
           else p.target_edge_length = parse_double(k, v, 0.01, 100);
