@@ -3,6 +3,7 @@
 // of the tree phantom's segmentation.
 #include "angiomesh/junctions/cross_field.h"
 #include "angiomesh/junctions/cut_graph.h"
+#include "angiomesh/junctions/parametrisation.h"
 
 #include "angiomesh/conditioning/conditioning.h"
 #include "angiomesh/isosurface/isosurface.h"
@@ -422,6 +423,228 @@ TEST(CutGraph, DiskKeepsOnlyTheBoundaryWhenThereIsNoInteriorSingularity) {
 TEST(CutGraph, RejectsAClosedPatch) {
   const TriMesh m = sphere_with_holes(1, {}, 0);
   EXPECT_THROW(junctions::cut_graph(m, junctions::cross_field(m)), InvalidInput);
+}
+
+
+// ---- Step 3: the parametrisation ----
+
+struct ParamCheck {
+  junctions::Parametrisation param;
+  double transition_residual = 0;   // |t at v1 − t at v0| and |R^r x_B + t − x_A|, worst
+  double translation_fraction = 0;  // distance of t to the nearest integer, worst
+  double singular_fraction = 0;     // distance of singular (u, v) to the integers, worst
+  double boundary_residual = 0;     // |Δ| of the constant coordinate along a boundary edge
+  double boundary_fraction = 0;     // distance of that coordinate to the integers, worst
+  int64_t flipped = 0;              // faces with (u, v) signed area ≤ 0
+  double mean_gradient = 0;         // area-weighted mean of |∇u| · h
+  int64_t singular_corners = 0, transitions = 0;
+};
+
+double fraction(double x) { return std::abs(x - std::round(x)); }
+
+Eigen::Vector2d quarter_turn(Eigen::Vector2d x, int32_t r) {
+  for (int k = 0; k < r; ++k) x = Eigen::Vector2d(-x.y(), x.x());
+  return x;
+}
+
+// Parametrises `m` at edge length h and measures every MIQ constraint from the corner (u, v)
+// alone (the result's own statistics are not used).
+ParamCheck check_parametrisation(const TriMesh& m, double h,
+                                 junctions::Rounding rounding = junctions::Rounding::kGreedy) {
+  const auto field = junctions::cross_field(m);
+  const auto cut = junctions::cut_graph(m, field);
+  junctions::ParametrisationOptions options;
+  options.target_edge_length = h;
+  options.rounding = rounding;
+  ParamCheck out;
+  out.param = junctions::parametrise(m, field, cut, options);
+  const auto& uv = out.param.corner_uv;
+  auto corner = [&](OpenMesh::FaceHandle f, OpenMesh::VertexHandle v) {
+    int k = 0;
+    for (auto w : m.fv_range(f)) {
+      if (w == v) return size_t(3 * f.idx() + k);
+      ++k;
+    }
+    return size_t(0);
+  };
+  for (auto e : m.edges()) {
+    if (!cut.cut[size_t(e.idx())] || m.is_boundary(e)) continue;
+    ++out.transitions;
+    const auto h0 = m.halfedge_handle(e, 0), h1 = m.halfedge_handle(e, 1);
+    const auto f0 = m.face_handle(h0), f1 = m.face_handle(h1);
+    const int32_t r = cut.rotation[size_t(e.idx())];
+    const auto v0 = m.from_vertex_handle(h0), v1 = m.to_vertex_handle(h0);
+    const Eigen::Vector2d t0 = uv[corner(f0, v0)] - quarter_turn(uv[corner(f1, v0)], r);
+    const Eigen::Vector2d t1 = uv[corner(f0, v1)] - quarter_turn(uv[corner(f1, v1)], r);
+    out.transition_residual = std::max(out.transition_residual, (t1 - t0).cwiseAbs().maxCoeff());
+    out.translation_fraction =
+        std::max({out.translation_fraction, fraction(t0.x()), fraction(t0.y())});
+  }
+  std::vector<char> singular(m.n_vertices(), 0);
+  for (const auto& s : cut.field.singularities) singular[size_t(s.vertex)] = 1;
+  for (size_t c = 0; c < cut.corner_wedge.size(); ++c)
+    if (singular[size_t(cut.wedge_vertex[size_t(cut.corner_wedge[c])])]) {
+      ++out.singular_corners;
+      out.singular_fraction =
+          std::max({out.singular_fraction, fraction(uv[c].x()), fraction(uv[c].y())});
+    }
+  for (auto hb : m.halfedges()) {
+    if (!m.is_boundary(hb)) continue;
+    const auto h1 = m.opposite_halfedge_handle(hb);
+    const auto f = m.face_handle(h1);
+    const Eigen::Vector2d a = uv[corner(f, m.from_vertex_handle(h1))];
+    const Eigen::Vector2d b = uv[corner(f, m.to_vertex_handle(h1))];
+    const int c = std::abs(a.x() - b.x()) < std::abs(a.y() - b.y()) ? 0 : 1;  // the constant one
+    out.boundary_residual = std::max(out.boundary_residual, std::abs(a[c] - b[c]));
+    out.boundary_fraction = std::max(out.boundary_fraction, fraction(a[c]));
+  }
+  double area_sum = 0, gradient_sum = 0;
+  for (auto f : m.faces()) {
+    const size_t c = 3 * size_t(f.idx());
+    const Eigen::Vector2d a = uv[c + 1] - uv[c], b = uv[c + 2] - uv[c];
+    out.flipped += a.x() * b.y() - a.y() * b.x() <= 0;
+    std::array<Vector3d, 3> p;
+    int k = 0;
+    for (auto v : m.fv_range(f)) {
+      const auto q = m.point(v);
+      p[size_t(k++)] = Vector3d(q[0], q[1], q[2]);
+    }
+    const Vector3d n2 = (p[1] - p[0]).cross(p[2] - p[0]);
+    const double area = n2.norm() / 2;
+    Vector3d grad = Vector3d::Zero();
+    for (int j = 0; j < 3; ++j)
+      grad += uv[c + size_t(j)].x() * n2.normalized().cross(p[size_t((j + 2) % 3)] -
+                                                            p[size_t((j + 1) % 3)]) /
+              (2 * area);
+    area_sum += area;
+    gradient_sum += area * grad.norm() * h;
+  }
+  out.mean_gradient = gradient_sum / area_sum;
+  return out;
+}
+
+double bbox_diagonal(const TriMesh& m) {
+  Vector3d lo = Vector3d::Constant(1e300), hi = -lo;
+  for (auto v : m.vertices()) {
+    const auto p = m.point(v);
+    lo = lo.cwiseMin(Vector3d(p[0], p[1], p[2]));
+    hi = hi.cwiseMax(Vector3d(p[0], p[1], p[2]));
+  }
+  return (hi - lo).norm();
+}
+
+void expect_integer_grid_map(const std::string& name, const ParamCheck& c) {
+  EXPECT_LT(c.transition_residual, 1e-9) << name << ": seamless transitions";
+  EXPECT_LT(c.translation_fraction, 1e-9) << name << ": integer translations";
+  EXPECT_LT(c.singular_fraction, 1e-9) << name << ": singularities on integer points";
+  EXPECT_LT(c.boundary_residual, 1e-9) << name << ": interfaces are iso-lines";
+  EXPECT_LT(c.boundary_fraction, 1e-9) << name << ": interfaces on integer iso-lines";
+  EXPECT_LT(c.param.max_constraint_residual, 1e-9) << name;
+  EXPECT_EQ(c.flipped, 0) << name << ": no flipped triangle in (u, v)";
+  EXPECT_EQ(c.param.flipped_faces, c.flipped) << name;
+  EXPECT_NEAR(c.mean_gradient, 1.0, 0.2) << name << ": |∇u| ≈ 1/h on average";
+  EXPECT_GE(c.param.energy, c.param.relaxed_energy - 1e-9) << name << ": rounding adds energy";
+}
+
+TEST(Parametrisation, IsTheExactIntegerGridOnAFlatSquare) {
+  const TriMesh m = flat_square(8);
+  const auto c = check_parametrisation(m, 0.25);
+  expect_integer_grid_map("flat_square", c);
+  EXPECT_LT(c.param.energy, 1e-12) << "the field is constant and the square is 4 × 4 cells";
+  EXPECT_NEAR(c.mean_gradient, 1.0, 1e-9);
+  EXPECT_EQ(c.singular_corners, 6) << "the four corners, in 2 + 1 + 1 + 2 faces";
+}
+
+TEST(Parametrisation, HemisphereCapIsAnIntegerGridMap) {
+  const TriMesh m = hemisphere(12);
+  const auto c = check_parametrisation(m, bbox_diagonal(m) / 8);
+  std::printf("[ junctions ] hemisphere: %zu faces, %lld transitions, %lld of %lld integers "
+              "rounded, %lld solves, energy %.4g (relaxed %.4g), %.3f s\n",
+              m.n_faces(), (long long)c.transitions, (long long)c.param.rounded,
+              (long long)c.param.integer_quantities, (long long)c.param.solves, c.param.energy,
+              c.param.relaxed_energy, c.param.seconds);
+  EXPECT_GT(c.transitions, 0) << "four interior singularities need cuts";
+  EXPECT_GT(c.singular_corners, 0);
+  expect_integer_grid_map("hemisphere", c);
+}
+
+// True when a singularity of the patch's cross field is a neighbour of a boundary vertex.
+bool has_singularity_next_to_an_interface(const TriMesh& m) {
+  for (const auto& s : junctions::cross_field(m).singularities)
+    for (auto w : m.vv_range(OpenMesh::VertexHandle(s.vertex)))
+      if (m.is_boundary(w)) return true;
+  return false;
+}
+
+TEST(Parametrisation, TreePhantomsJunctionsAndCapsAreIntegerGridMaps) {
+  const auto& patches = tree_patches();
+  ASSERT_FALSE(patches.junctions.empty());
+  std::vector<NamedPatch> all;
+  for (size_t i = 0; i < patches.junctions.size(); ++i)
+    all.push_back({"junction " + std::to_string(i), patches.junctions[i]});
+  for (size_t i = 0; i < patches.caps.size(); ++i)
+    all.push_back({"cap " + std::to_string(i), patches.caps[i]});
+  int64_t fold_free = 0;
+  for (const auto& p : all) {
+    const TriMesh& m = p.mesh;
+    const auto c = check_parametrisation(m, bbox_diagonal(m) / 8);
+    const auto rep = mesh::report(mesh::to_soup(m), nullptr, {false});
+    const bool next_to_interface = has_singularity_next_to_an_interface(m);
+    std::printf("[ junctions ] %s: %zu faces, %lld interfaces, %lld transitions, %lld of %lld "
+                "integers rounded, %lld stiffening passes, %lld solves, energy %.4g (relaxed "
+                "%.4g), %lld folded, worst residual %.1e, worst integer offset %.1e, %.3f s\n",
+                p.name.c_str(), m.n_faces(), (long long)rep.boundary_loops,
+                (long long)c.transitions, (long long)c.param.rounded,
+                (long long)c.param.integer_quantities, (long long)c.param.stiffening_iterations,
+                (long long)c.param.solves, c.param.energy, c.param.relaxed_energy,
+                (long long)c.flipped,
+                std::max({c.transition_residual, c.boundary_residual,
+                          c.param.max_constraint_residual}),
+                std::max({c.translation_fraction, c.singular_fraction, c.boundary_fraction}),
+                c.param.seconds);
+    EXPECT_LT(c.transition_residual, 1e-9) << p.name;
+    EXPECT_LT(c.translation_fraction, 1e-9) << p.name;
+    EXPECT_LT(c.singular_fraction, 1e-9) << p.name;
+    EXPECT_LT(c.boundary_residual, 1e-9) << p.name;
+    EXPECT_LT(c.boundary_fraction, 1e-9) << p.name;
+    EXPECT_NEAR(c.mean_gradient, 1.0, 0.2) << p.name << ": |∇u| ≈ 1/h on average";
+    EXPECT_LT(c.param.seconds, 2.0) << p.name;
+    if (next_to_interface) {
+      // Known limitation: a singularity one ring from an interface cannot sit on its own integer
+      // point without folding its ring; the folds stay few.
+      EXPECT_LE(double(c.flipped), 0.01 * double(m.n_faces())) << p.name;
+    } else {
+      EXPECT_EQ(c.flipped, 0) << p.name << ": no flipped triangle in (u, v)";
+      ++fold_free;
+    }
+  }
+  EXPECT_GE(fold_free, 2) << "at least two phantom junctions/caps have their singularities "
+                             "away from the interfaces";
+}
+
+TEST(Parametrisation, RelaxedSolutionSatisfiesTheEqualitiesWithoutIntegers) {
+  const TriMesh m = hemisphere(12);
+  const auto c = check_parametrisation(m, bbox_diagonal(m) / 8, junctions::Rounding::kNone);
+  EXPECT_LT(c.transition_residual, 1e-9);
+  EXPECT_LT(c.boundary_residual, 1e-9);
+  EXPECT_EQ(c.param.rounded, 0);
+  EXPECT_EQ(c.param.solves, 1);
+  EXPECT_NEAR(c.param.energy, c.param.relaxed_energy, 1e-12);
+}
+
+TEST(Parametrisation, RejectsANonPositiveEdgeLength) {
+  const TriMesh m = flat_square(2);
+  const auto field = junctions::cross_field(m);
+  const auto cut = junctions::cut_graph(m, field);
+  EXPECT_THROW(junctions::parametrise(m, field, cut, {}), InvalidInput) << "h = 0 by default";
+  junctions::ParametrisationOptions o;
+  o.target_edge_length = -1;
+  EXPECT_THROW(junctions::parametrise(m, field, cut, o), InvalidInput);
+  o.target_edge_length = 0.5;
+  EXPECT_THROW(junctions::parametrise(flat_square(3), field, cut, o), InvalidInput)
+      << "cut graph of another patch";
+  o.stiffening_iterations = 101;
+  EXPECT_THROW(junctions::parametrise(m, field, cut, o), InvalidInput);
 }
 
 }  // namespace

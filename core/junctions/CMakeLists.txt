@@ -1,7 +1,7 @@
 # Stage 7: junction quad meshes by Mixed-Integer Quadrangulation (Bommes et al. 2009), one file
 # per step of the chain: cross_field.cpp (boundary-aligned 4-RoSy field), cut_graph.cpp (cut to a
-# disk through the singularities).
+# disk through the singularities), parametrisation.cpp (seamless integer-grid map, greedy rounding).
 angiomesh_module(junctions
-  SOURCES cross_field.cpp cut_graph.cpp
+  SOURCES cross_field.cpp cut_graph.cpp parametrisation.cpp
   DEPS angiomesh::mesh angiomesh::util
   PRIVATE_DEPS Eigen3::Eigen spdlog::spdlog nlohmann_json::nlohmann_json)

@@ -1,0 +1,529 @@
+#include "angiomesh/junctions/parametrisation.h"
+
+#include "angiomesh/junctions/patch_internal.h"
+#include "angiomesh/util/error.h"
+
+#include <spdlog/spdlog.h>
+#include <Eigen/SparseCholesky>
+#include <Eigen/SparseCore>
+
+#include <algorithm>
+#include <array>
+#include <chrono>
+#include <cmath>
+#include <map>
+#include <optional>
+#include <set>
+
+namespace angiomesh::junctions {
+namespace {
+
+using Eigen::Vector2d;
+using Eigen::Vector3d;
+using Row = std::map<int32_t, double>;  // a sparse linear form over the variables
+
+constexpr double kDrop = 1e-12;  // coefficients below this after elimination are zero
+
+// Linear equalities eliminated one by one (CoMISo-style): every eliminated variable is an affine
+// expression in the free variables only, so a new equality is reduced by substitution, then
+// solved for its largest coefficient, and that variable is substituted into the others.
+class Eliminator {
+ public:
+  explicit Eliminator(int32_t n) : expr_(size_t(n)), users_(size_t(n)) {}
+
+  struct Expr {
+    Row terms;  // free variable → coefficient
+    double constant = 0;
+  };
+
+  // `row` · x = rhs in terms of free variables only.
+  Expr reduce(const Row& row, double rhs = 0) const {
+    Expr out;
+    out.constant = rhs;
+    for (const auto& [i, a] : row) {
+      if (const auto& e = expr_[size_t(i)]) {
+        for (const auto& [j, c] : e->terms) out.terms[j] += a * c;
+        out.constant -= a * e->constant;
+      } else {
+        out.terms[i] += a;
+      }
+    }
+    std::erase_if(out.terms, [](const auto& t) { return std::abs(t.second) < kDrop; });
+    return out;
+  }
+
+  // Adds row · x = rhs. Returns the residual |rhs − row · x| of a redundant equality (0 when the
+  // equality eliminated a variable).
+  double add(const Row& row, double rhs) {
+    Expr r = reduce(row, rhs);
+    if (r.terms.empty()) return std::abs(r.constant);
+    int32_t p = r.terms.begin()->first;
+    for (const auto& [i, a] : r.terms)
+      if (std::abs(a) >= std::abs(r.terms.at(p))) p = i;
+    const double ap = r.terms.at(p);
+    Expr e;
+    e.constant = r.constant / ap;
+    for (const auto& [j, a] : r.terms)
+      if (j != p) e.terms[j] = -a / ap;
+    for (int32_t u : users_[size_t(p)]) {  // substitute p into every expression using it
+      Expr& eu = *expr_[size_t(u)];
+      const double c = eu.terms.at(p);
+      eu.terms.erase(p);
+      eu.constant += c * e.constant;
+      for (const auto& [j, a] : e.terms) {
+        double& t = eu.terms[j];
+        t += c * a;
+        if (std::abs(t) < kDrop) {
+          eu.terms.erase(j);
+          users_[size_t(j)].erase(u);
+        } else {
+          users_[size_t(j)].insert(u);
+        }
+      }
+    }
+    users_[size_t(p)].clear();
+    for (const auto& [j, a] : e.terms) users_[size_t(j)].insert(p);
+    expr_[size_t(p)] = std::move(e);
+    ++eliminated_;
+    return 0;
+  }
+
+  bool is_free(int32_t i) const { return !expr_[size_t(i)]; }
+  const Expr& expr(int32_t i) const { return *expr_[size_t(i)]; }
+  int32_t size() const { return int32_t(expr_.size()); }
+  int32_t eliminated() const { return eliminated_; }
+
+ private:
+  std::vector<std::optional<Expr>> expr_;
+  std::vector<std::set<int32_t>> users_;  // free variable → eliminated variables using it
+  int32_t eliminated_ = 0;
+};
+
+double evaluate(const Row& row, const Eigen::VectorXd& x) {
+  double s = 0;
+  for (const auto& [i, a] : row) s += a * x[i];
+  return s;
+}
+
+// The quarter turn R^r, R(a, b) = (−b, a).
+Eigen::Matrix2d quarter_turns(int32_t r) {
+  Eigen::Matrix2d R;
+  R << 0, -1, 1, 0;
+  Eigen::Matrix2d out = Eigen::Matrix2d::Identity();
+  for (int32_t k = 0; k < ((r % 4) + 4) % 4; ++k) out = R * out;
+  return out;
+}
+
+struct EnergyRow {
+  std::array<int32_t, 3> var;  // variable indices
+  std::array<double, 3> coef;
+  double rhs;
+  int32_t face;
+};
+
+class Parametriser {
+ public:
+  Parametriser(const TriMesh& mesh, const CrossField& field, const CutGraph& cut,
+               const ParametrisationOptions& options)
+      : mesh_(mesh), field_(field), cut_(cut), options_(options) {}
+
+  Parametrisation run() {
+    const auto t0 = std::chrono::steady_clock::now();
+    check_input();
+    allocate_variables();
+    energy_rows();             // Σ A ‖h∇u − X‖² + ‖h∇v − X^⊥‖²
+    transition_constraints();  // (u, v)|f0 = R^{r_e} (u, v)|f1 + t_e on cut edges
+    boundary_constraints();    // interfaces on iso-lines
+    fix_null_space();          // one wedge at (0, 0)
+    singularity_quantities();  // singular wedges at integer points
+    const Eliminator equalities = *elim_;
+    stiffness_.assign(mesh_.n_faces(), 1.0);
+    Eigen::VectorXd best_x;
+    int64_t best_folds = -1, best_rounded = 0;
+    for (int32_t pass = 0;; ++pass) {
+      elim_ = equalities;
+      out_.rounded = 0;
+      solve();
+      if (pass == 0) out_.relaxed_energy = energy();
+      if (options_.rounding == Rounding::kNone) break;
+      greedy_rounding();  // MIQ's greedy mixed-integer rounding
+      const int64_t folds = flips();
+      if (best_folds < 0 || folds < best_folds) {
+        best_folds = folds;
+        best_x = x_;
+        best_rounded = out_.rounded;
+      }
+      if (folds == 0 || pass == options_.stiffening_iterations) break;
+      stiffen();  // MIQ's local stiffening, then round again
+      ++out_.stiffening_iterations;
+    }
+    if (best_folds >= 0) {
+      x_ = std::move(best_x);
+      out_.rounded = best_rounded;
+    }
+    write_result();
+    out_.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    spdlog::debug(
+        "junctions: parametrisation of {} wedges, {} rounded of {} integer quantities, "
+        "{} solves, energy {:.4g} (relaxed {:.4g}), {} flipped, {:.3f} s",
+        wedges_, out_.rounded, out_.integer_quantities, out_.solves, out_.energy,
+        out_.relaxed_energy, out_.flipped_faces, out_.seconds);
+    return std::move(out_);
+  }
+
+ private:
+  void check_input() {
+    const double h = options_.target_edge_length;
+    if (!(h > 0) || !std::isfinite(h))
+      throw InvalidInput("junctions", "parametrisation: target_edge_length " + std::to_string(h) +
+                                          " is not a positive finite length");
+    if (options_.stiffening_iterations < 0 || options_.stiffening_iterations > 100)
+      throw InvalidInput("junctions", "parametrisation: stiffening_iterations " +
+                                          std::to_string(options_.stiffening_iterations) +
+                                          " is outside [0, 100]");
+    const size_t nf = mesh_.n_faces();
+    if (field_.theta.size() != nf || cut_.field.theta.size() != nf ||
+        cut_.corner_wedge.size() != 3 * nf || cut_.cut.size() != mesh_.n_edges() ||
+        cut_.rotation.size() != mesh_.n_edges())
+      throw InvalidInput("junctions",
+                         "parametrisation: the cross field or cut graph was not "
+                         "computed on this patch");
+    for (auto f : mesh_.faces())
+      if (mesh_.valence(f) != 3)
+        throw InvalidInput(
+            "junctions", "parametrisation: face " + std::to_string(f.idx()) + " is not a triangle");
+  }
+
+  int32_t corner(OpenMesh::FaceHandle f, OpenMesh::VertexHandle v) const {
+    int32_t k = 0;
+    for (auto w : mesh_.fv_range(f)) {
+      if (w == v) return 3 * f.idx() + k;
+      ++k;
+    }
+    throw InternalError("junctions", "parametrisation: vertex not in its face");
+  }
+  int32_t wedge(OpenMesh::FaceHandle f, OpenMesh::VertexHandle v) const {
+    return cut_.corner_wedge[size_t(corner(f, v))];
+  }
+  int32_t uv(int32_t w, int32_t c) const { return 2 * w + c; }
+
+  void allocate_variables() {
+    wedges_ = int32_t(cut_.wedge_vertex.size());
+    for (auto e : mesh_.edges())
+      if (cut_.cut[size_t(e.idx())] && !mesh_.is_boundary(e))
+        out_.transitions.push_back({e.idx(), cut_.rotation[size_t(e.idx())], Vector2d::Zero()});
+    variables_ = 2 * wedges_ + 2 * int32_t(out_.transitions.size());
+    elim_.emplace(variables_);
+  }
+
+  // Per face, with the gradient basis ∇φ_k = n × (p_{k+2} − p_{k+1}) / 2A, four rows scaled by
+  // h·√A: ∇u·X = 1/h, ∇u·X^⊥ = 0, ∇v·X = 0, ∇v·X^⊥ = 1/h.
+  void energy_rows() {
+    const double h = options_.target_edge_length;
+    for (auto f : mesh_.faces()) {
+      const auto p = face_points(mesh_, f);
+      const Vector3d n2 = (p[1] - p[0]).cross(p[2] - p[0]);
+      const double area = n2.norm() / 2;
+      const Vector3d n = n2.normalized();
+      const Vector3d X = direction(cut_.field, f.idx());
+      const Vector3d Xp = n.cross(X);
+      std::array<Vector3d, 3> grad;
+      for (int k = 0; k < 3; ++k)
+        grad[size_t(k)] = n.cross(p[size_t((k + 2) % 3)] - p[size_t((k + 1) % 3)]) / (2 * area);
+      std::array<int32_t, 3> w;
+      for (int k = 0; k < 3; ++k) w[size_t(k)] = cut_.corner_wedge[size_t(3 * f.idx() + k)];
+      const double s = h * std::sqrt(area);
+      for (int c = 0; c < 2; ++c)
+        for (int d = 0; d < 2; ++d) {
+          const Vector3d& axis = d == 0 ? X : Xp;
+          EnergyRow row{};
+          for (int k = 0; k < 3; ++k) {
+            row.var[size_t(k)] = uv(w[size_t(k)], c);
+            row.coef[size_t(k)] = s * grad[size_t(k)].dot(axis);
+          }
+          row.rhs = c == d ? std::sqrt(area) : 0.0;
+          row.face = f.idx();
+          energy_.push_back(row);
+        }
+    }
+  }
+
+  void add_equality(const Row& row, double rhs) {
+    const double residual = elim_->add(row, rhs);
+    if (residual > 1e-9)
+      throw InternalError("junctions", "parametrisation: inconsistent constraints (residual " +
+                                           std::to_string(residual) + ")");
+    equalities_.emplace_back(row, rhs);
+  }
+
+  void add_quantity(Row row, int32_t priority) {
+    quantities_.push_back(std::move(row));
+    priority_.push_back(priority);
+  }
+
+  void transition_constraints() {
+    for (size_t i = 0; i < out_.transitions.size(); ++i) {
+      const auto e = OpenMesh::EdgeHandle(out_.transitions[i].edge);
+      const auto h0 = mesh_.halfedge_handle(e, 0), h1 = mesh_.halfedge_handle(e, 1);
+      const auto f0 = mesh_.face_handle(h0), f1 = mesh_.face_handle(h1);
+      const Eigen::Matrix2d R = quarter_turns(out_.transitions[i].rotation);
+      const int32_t t = 2 * wedges_ + 2 * int32_t(i);
+      for (auto v : {mesh_.from_vertex_handle(h0), mesh_.to_vertex_handle(h0)}) {
+        const int32_t a = wedge(f0, v), b = wedge(f1, v);
+        for (int c = 0; c < 2; ++c) {
+          Row row;
+          row[uv(a, c)] += 1;
+          for (int d = 0; d < 2; ++d)
+            if (R(c, d) != 0) row[uv(b, d)] -= R(c, d);
+          row[t + c] -= 1;
+          add_equality(row, 0);
+        }
+      }
+      for (int c = 0; c < 2; ++c) add_quantity(Row{{t + c, 1.0}}, 2);
+    }
+  }
+
+  // The edge follows X (v constant) or X^⊥ (u constant), whichever is closer.
+  void boundary_constraints() {
+    for (auto hb : mesh_.halfedges()) {
+      if (!mesh_.is_boundary(hb)) continue;
+      const auto h = mesh_.opposite_halfedge_handle(hb);
+      const auto f = mesh_.face_handle(h);
+      const Vector3d edge = to_eigen(mesh_.calc_edge_vector(h));
+      const Vector3d X = direction(cut_.field, f.idx());
+      const Vector3d n = to_eigen(mesh_.calc_face_normal(f));
+      const int32_t c = std::abs(edge.dot(X)) >= std::abs(edge.dot(n.cross(X))) ? 1 : 0;
+      const int32_t a = wedge(f, mesh_.from_vertex_handle(h));
+      const int32_t b = wedge(f, mesh_.to_vertex_handle(h));
+      add_equality(Row{{uv(a, c), 1.0}, {uv(b, c), -1.0}}, 0);
+      add_quantity(Row{{uv(a, c), 1.0}}, 0);
+    }
+  }
+
+  void fix_null_space() {
+    int32_t w = 0;
+    if (!cut_.field.singularities.empty()) {
+      const int32_t s = cut_.field.singularities.front().vertex;
+      w = int32_t(std::find(cut_.wedge_vertex.begin(), cut_.wedge_vertex.end(), s) -
+                  cut_.wedge_vertex.begin());
+    }
+    for (int c = 0; c < 2; ++c) elim_->add(Row{{uv(w, c), 1.0}}, 0);
+  }
+
+  void singularity_quantities() {
+    std::vector<char> singular(mesh_.n_vertices(), 0);
+    for (const auto& s : cut_.field.singularities) singular[size_t(s.vertex)] = 1;
+    for (int32_t w = 0; w < wedges_; ++w)
+      if (singular[size_t(cut_.wedge_vertex[size_t(w)])])
+        for (int c = 0; c < 2; ++c) add_quantity(Row{{uv(w, c), 1.0}}, 1);
+    out_.integer_quantities = int64_t(quantities_.size());
+  }
+
+  // Least squares in the free variables y, x = P y + q: (AP)ᵀ(AP) y = (AP)ᵀ(b − Aq).
+  void solve() {
+    const auto& el = *elim_;
+    std::vector<int32_t> column(size_t(variables_), -1);
+    std::vector<int32_t> free;
+    for (int32_t i = 0; i < variables_; ++i)
+      if (el.is_free(i)) {
+        column[size_t(i)] = int32_t(free.size());
+        free.push_back(i);
+      }
+    const int32_t n = int32_t(free.size());
+    std::vector<Eigen::Triplet<double>> triplets;
+    Eigen::VectorXd b(Eigen::Index(energy_.size()));
+    for (size_t r = 0; r < energy_.size(); ++r) {
+      const auto& row = energy_[r];
+      const double weight = std::sqrt(stiffness_[size_t(row.face)]);
+      double rhs = weight * row.rhs;
+      for (int k = 0; k < 3; ++k) {
+        const int32_t i = row.var[size_t(k)];
+        const double a = weight * row.coef[size_t(k)];
+        if (column[size_t(i)] >= 0) {
+          triplets.emplace_back(int32_t(r), column[size_t(i)], a);
+          continue;
+        }
+        const auto& e = el.expr(i);
+        rhs -= a * e.constant;
+        for (const auto& [j, c] : e.terms)
+          triplets.emplace_back(int32_t(r), column[size_t(j)], a * c);
+      }
+      b[Eigen::Index(r)] = rhs;
+    }
+    Eigen::VectorXd y = Eigen::VectorXd::Zero(n);
+    if (n > 0) {
+      Eigen::SparseMatrix<double> AP(Eigen::Index(energy_.size()), n);
+      AP.setFromTriplets(triplets.begin(), triplets.end());
+      Eigen::SparseMatrix<double> M = AP.transpose() * AP;
+      // A free translation that no wedge uses would make M singular; a tiny ridge keeps it SPD
+      // and leaves the solution unchanged to round-off.
+      double trace = 0;
+      for (int32_t k = 0; k < n; ++k) trace += M.coeff(k, k);
+      const double ridge = 1e-12 * trace / n;
+      for (int32_t k = 0; k < n; ++k) M.coeffRef(k, k) += ridge;
+      Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>> ldlt(M);
+      if (ldlt.info() != Eigen::Success)
+        throw InternalError("junctions", "parametrisation: the factorisation failed");
+      y = ldlt.solve(AP.transpose() * b);
+    }
+    ++out_.solves;
+    x_.resize(variables_);
+    for (int32_t k = 0; k < n; ++k) x_[free[size_t(k)]] = y[k];
+    for (int32_t i = 0; i < variables_; ++i) {
+      if (el.is_free(i)) continue;
+      const auto& e = el.expr(i);
+      double v = e.constant;
+      for (const auto& [j, c] : e.terms) v += c * x_[j];
+      x_[i] = v;
+    }
+  }
+
+  double energy() const {
+    double s = 0;
+    for (const auto& row : energy_) {
+      double r = -row.rhs;
+      for (int k = 0; k < 3; ++k) r += row.coef[size_t(k)] * x_[row.var[size_t(k)]];
+      s += r * r;
+    }
+    const double h = options_.target_edge_length;
+    return s / (h * h);
+  }
+
+  // Per face, the weight is multiplied by 1 + d_f, d_f = (‖h∇u − X‖² + ‖h∇v − X^⊥‖²)^½ of the
+  // current solution: distorted (and folded, d_f ≥ √2) faces grow stiffer, so the next rounding
+  // pass spreads the integer shifts over their neighbourhood instead. (An additive update, as in
+  // libigl's MIQ, left folds on the phantom's junctions that the multiplicative one removes.)
+  void stiffen() {
+    std::vector<double> squared(mesh_.n_faces(), 0.0), area(mesh_.n_faces(), 0.0);
+    for (const auto& row : energy_) {
+      double r = -row.rhs;
+      for (int k = 0; k < 3; ++k) r += row.coef[size_t(k)] * x_[row.var[size_t(k)]];
+      squared[size_t(row.face)] += r * r;
+      if (row.rhs > 0) area[size_t(row.face)] = row.rhs * row.rhs / 2;  // two rows carry √A
+    }
+    for (size_t f = 0; f < stiffness_.size(); ++f)
+      stiffness_[f] *= 1 + std::sqrt(squared[f] / (2 * area[f]));
+  }
+
+  // Faces whose (u, v) triangle has signed area ≤ 0 in the current solution.
+  int64_t flips() const {
+    int64_t n = 0;
+    for (size_t f = 0; f < mesh_.n_faces(); ++f) {
+      std::array<Vector2d, 3> p;
+      for (size_t k = 0; k < 3; ++k) {
+        const int32_t w = cut_.corner_wedge[3 * f + k];
+        p[k] = {x_[uv(w, 0)], x_[uv(w, 1)]};
+      }
+      const Vector2d a = p[1] - p[0], b = p[2] - p[0];
+      n += a.x() * b.y() - a.y() * b.x() <= 0;
+    }
+    return n;
+  }
+
+  // The free quantity of the lowest priority class nearest to an integer; −1 when none is left.
+  // Quantities that the fixed ones already determine are marked done.
+  int32_t next_quantity(std::vector<char>& done) const {
+    int32_t best = -1;
+    double best_distance = 2;
+    int32_t best_priority = 3;
+    for (size_t q = 0; q < quantities_.size(); ++q) {
+      if (done[q] || priority_[q] > best_priority) continue;
+      if (elim_->reduce(quantities_[q]).terms.empty()) {
+        done[q] = 1;
+        continue;
+      }
+      const double v = evaluate(quantities_[q], x_);
+      const double d = std::abs(v - std::round(v));
+      if (priority_[q] < best_priority || d < best_distance) {
+        best_priority = priority_[q];
+        best_distance = d;
+        best = int32_t(q);
+      }
+    }
+    return best;
+  }
+
+  // MIQ's greedy rounding, one quantity per re-solve. Where the nearest integer folds triangles
+  // that the current solution does not fold (typically a singularity one ring from an interface
+  // pulled onto the interface's iso-line), the other neighbouring integer is tried too and the
+  // choice with fewer folds (then lower energy) is kept.
+  void greedy_rounding() {
+    std::vector<char> done(quantities_.size(), 0);
+    int64_t folded = flips();
+    for (int32_t q = next_quantity(done); q >= 0; q = next_quantity(done)) {
+      done[size_t(q)] = 1;
+      const Row& row = quantities_[size_t(q)];
+      const double value = evaluate(row, x_);
+      const double nearest = std::round(value);
+      const Eliminator before = *elim_;
+      elim_->add(row, nearest);
+      solve();
+      int64_t folded_nearest = flips();
+      double chosen = nearest;
+      if (folded_nearest > folded) {
+        Eliminator with_nearest = std::move(*elim_);
+        Eigen::VectorXd x_nearest = x_;
+        const double energy_nearest = energy();
+        const double other = value >= nearest ? nearest + 1 : nearest - 1;
+        elim_ = before;
+        elim_->add(row, other);
+        solve();
+        const int64_t folded_other = flips();
+        if (folded_other < folded_nearest ||
+            (folded_other == folded_nearest && energy() < energy_nearest)) {
+          chosen = other;
+          folded_nearest = folded_other;
+        } else {
+          elim_ = std::move(with_nearest);
+          x_ = std::move(x_nearest);
+        }
+      }
+      folded = folded_nearest;
+      ++out_.rounded;
+      spdlog::debug(
+          "junctions: rounded quantity {} (class {}) {:.4f} → {}, energy {:.4g}, "
+          "{} folded",
+          q, priority_[size_t(q)], value, chosen, energy(), folded);
+    }
+  }
+
+  void write_result() {
+    out_.energy = energy();
+    out_.wedge_uv.resize(size_t(wedges_));
+    for (int32_t w = 0; w < wedges_; ++w) out_.wedge_uv[size_t(w)] = {x_[uv(w, 0)], x_[uv(w, 1)]};
+    out_.corner_uv.resize(cut_.corner_wedge.size());
+    for (size_t c = 0; c < cut_.corner_wedge.size(); ++c)
+      out_.corner_uv[c] = out_.wedge_uv[size_t(cut_.corner_wedge[c])];
+    for (size_t i = 0; i < out_.transitions.size(); ++i) {
+      const int32_t t = 2 * wedges_ + 2 * int32_t(i);
+      out_.transitions[i].translation = {x_[t], x_[t + 1]};
+    }
+    out_.flipped_faces = flips();
+    for (const auto& [row, rhs] : equalities_)
+      out_.max_constraint_residual =
+          std::max(out_.max_constraint_residual, std::abs(evaluate(row, x_) - rhs));
+  }
+
+  const TriMesh& mesh_;
+  const CrossField& field_;
+  const CutGraph& cut_;
+  const ParametrisationOptions& options_;
+  Parametrisation out_;
+  int32_t wedges_ = 0, variables_ = 0;
+  std::optional<Eliminator> elim_;
+  std::vector<EnergyRow> energy_;
+  std::vector<std::pair<Row, double>> equalities_;  // transitions and boundary iso-lines
+  std::vector<Row> quantities_;                     // linear forms that must be integers
+  std::vector<int32_t> priority_;                   // per quantity: rounding class, 0 first
+  Eigen::VectorXd x_;
+  std::vector<double> stiffness_;  // #F, the weight of each face's energy (MIQ's stiffening)
+};
+
+}  // namespace
+
+Parametrisation parametrise(const TriMesh& patch, const CrossField& field, const CutGraph& cut,
+                            const ParametrisationOptions& options) {
+  return Parametriser(patch, field, cut, options).run();
+}
+
+}  // namespace angiomesh::junctions

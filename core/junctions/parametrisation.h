@@ -1,0 +1,83 @@
+#pragma once
+// Stage 7, step 3 of Mixed-Integer Quadrangulation (Bommes, Zimmer, Kobbelt 2009: the global
+// parametrization and its greedy mixed-integer solver; paper §2.3 "Junctions"): a seamless (u, v)
+// parametrisation of the cut-open junction patch whose integer iso-lines are the quad edges.
+//
+// Unknowns: (u, v) per wedge of the cut graph (the vertices of the cut-open disk) and a
+// translation t_e = (t_u, t_v) per cut edge that is not a boundary edge.
+//   Energy      Σ_f A_f (‖∇u − X_f/h‖² + ‖∇v − X_f^⊥/h‖²), X_f the combed field's first branch,
+//               X_f^⊥ = n_f × X_f, h the target edge length; ∇ the per-face linear gradient.
+//   Transitions across a cut edge e (face f0 of halfedge 0, f1 of halfedge 1), at both of its
+//               vertices: (u, v)|f0 = R^{r_e} (u, v)|f1 + t_e, R the quarter turn (a, b) ↦ (−b, a),
+//               r_e = cut.rotation[e].
+//   Boundary    along each boundary edge the coordinate perpendicular to the field branch that
+//               the edge follows (v if it follows X, u if X^⊥) is constant: the interfaces are
+//               iso-lines.
+//   Fixed       the first wedge of the lowest-index singular vertex (else wedge 0) is (0, 0), which
+//               removes the translation null space.
+//   Integers    t_e, (u, v) at every wedge of a singular vertex, and the constant coordinate of
+//               each boundary edge.
+// All equalities are linear and are eliminated exactly (a sparse Gaussian elimination in the style
+// of CoMISo's constrained solver: each constraint expresses one variable through the others; a
+// constraint that reduces to 0 = 0 is redundant and dropped). The energy is then a least squares
+// problem in the remaining free variables, solved by its normal equations (Eigen SimplicialLDLT).
+// Greedy rounding (MIQ): solve the relaxed problem, round the integer quantity closest to an
+// integer, add it as an equality, re-eliminate, refactor and re-solve; until every integer quantity
+// is fixed or implied. Each step refactors from scratch (no incremental update). Order: boundary
+// iso-values and singular wedges first, translations last (a translation rounded before the
+// singularity its cut ends at can imply a half-integer singularity, t = (I − R^r)·x_s). Where the
+// nearest integer folds triangles, the other neighbouring integer is tried. If the result still
+// folds, the whole rounding is re-run with the distorted faces' weights raised (MIQ's local
+// stiffening), up to stiffening_iterations times; the least folded last pass is returned.
+#include "angiomesh/junctions/cross_field.h"
+#include "angiomesh/junctions/cut_graph.h"
+#include "angiomesh/mesh/mesh.h"
+
+#include <Eigen/Core>
+#include <cstdint>
+#include <vector>
+
+namespace angiomesh::junctions {
+
+enum class Rounding {
+  kGreedy,  // MIQ's greedy rounding: integer translations, singularities and boundary iso-values
+  kNone,    // the relaxed (continuous) solution with the same equalities; for comparison
+};
+
+struct ParametrisationOptions {
+  double target_edge_length = 0;     // h, in the patch's units (mm); must be > 0
+  Rounding rounding = Rounding::kGreedy;  // how integer quantities are treated
+  int stiffening_iterations = 10;    // rounding passes re-run with stiffened faces while (u, v)
+                                     // folds, [0, 100]
+};
+
+struct Transition {
+  int32_t edge = 0;       // the cut edge (not a boundary edge) of the patch
+  int32_t rotation = 0;   // r_e in [0, 4)
+  Eigen::Vector2d translation = Eigen::Vector2d::Zero();  // t_e (integers after greedy rounding)
+};
+
+struct Parametrisation {
+  std::vector<Eigen::Vector2d> wedge_uv;   // #wedges, (u, v) per wedge of the cut graph
+  std::vector<Eigen::Vector2d> corner_uv;  // #F·3, (u, v) of corner k of face f at 3f + k (the
+                                           // order of cut.corner_wedge)
+  std::vector<Transition> transitions;     // one per cut edge that is not a boundary edge
+  double energy = 0;                 // the MIQ energy of the result (dimensionless)
+  double relaxed_energy = 0;         // the energy of the first, continuous solve
+  int64_t integer_quantities = 0;    // integer quantities considered (before redundancy)
+  int64_t rounded = 0;               // those fixed by a rounding step (the rest were implied)
+  int64_t solves = 0;                // factorisations + solves, all passes
+  int64_t stiffening_iterations = 0;  // rounding passes after the first
+  int64_t flipped_faces = 0;         // faces with (u, v) signed area ≤ 0
+  double max_constraint_residual = 0;  // largest violation of a transition or boundary equality
+  double seconds = 0;
+};
+
+// Preconditions: `field` is cross_field(patch) and `cut` is cut_graph(patch, field); the combed
+// field is cut.field (`field` only checks sizes). Throws InvalidInput if target_edge_length is not
+// positive and finite or the inputs do not belong to `patch`; InternalError if the constraints are
+// inconsistent or the factorisation fails.
+Parametrisation parametrise(const TriMesh& patch, const CrossField& field, const CutGraph& cut,
+                            const ParametrisationOptions& options);
+
+}  // namespace angiomesh::junctions
