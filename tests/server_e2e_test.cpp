@@ -5,12 +5,15 @@
 
 #include "angiomesh/mesh/io.h"
 #include "angiomesh/mesh/report.h"
+#include "angiomesh/phantom/phantom.h"
 #include "angiomesh/pipeline/pipeline.h"
+#include "angiomesh/volume/dicom_writer.h"
 
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
 #include <chrono>
+#include <cmath>
 #include <csignal>
 #include <fstream>
 #include <spawn.h>
@@ -491,6 +494,36 @@ TEST(ServerE2E, DeleteRemovesTheJobAndItsBlobs) {
   EXPECT_EQ(r.exit_code, 0) << r.output;
   EXPECT_FALSE(fs::exists(tmp / "data" / "blobs" / id)) << "the upload and artifacts are gone";
   EXPECT_EQ(server.client("status " + id).exit_code, 2);
+}
+
+TEST(ServerE2E, AJobOverTheWallTimeLimitFailsWithDeadlineExceeded) {
+  TempDir tmp;
+  Server server(tmp / "data", {"--job-timeout", "1"});
+  const std::string id = submit_id(server, kSlowInput);
+  ASSERT_FALSE(id.empty());
+  EXPECT_EQ(wait_state(server, id, {"FAILED", "SUCCEEDED", "CANCELLED"}, 60), "FAILED");
+  const json job = status(server, id);
+  EXPECT_EQ(job.value("error_code", ""), "DEADLINE_EXCEEDED") << job.dump();
+  EXPECT_NE(job.value("error_message", "").find("limit of 1"), std::string::npos) << job.dump();
+}
+
+TEST(ServerE2E, ADicomFolderUploadsAsAZipAndMeshes) {
+  TempDir tmp;
+  Server server(tmp / "data");
+  // The tree phantom as a DICOM series of int16 slices.
+  angiomesh::phantom::Options po;
+  po.preset = angiomesh::phantom::Preset::kTree;
+  angiomesh::Volume v = angiomesh::phantom::generate(po).volume;
+  for (float& x : v.data) x = std::floor(1000 * x);
+  angiomesh::volume::write_dicom_series(v, tmp / "series");
+  const auto r = server.client("submit " + quote((tmp / "series").string()) +
+                               " --until isosurface --watch -o " + quote((tmp / "m.ply").string()));
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const auto m = angiomesh::mesh::read(tmp / "m.ply");
+  const auto rep = angiomesh::mesh::report(m, nullptr, {false});
+  EXPECT_GT(m.face_count(), 1000u);
+  EXPECT_TRUE(rep.closed && rep.manifold);
+  EXPECT_EQ(rep.genus, 0);
 }
 
 TEST(ServerE2E, UnreachableServerExitsThree) {
