@@ -149,6 +149,25 @@ def bad_upload(stub, args):
     return 1
 
 
+def slow_watch(stub, args):
+    """Opens WatchJob, reads nothing for --delay seconds, then reads the stream to its end."""
+    import json
+    import time
+    call = stub.WatchJob(pb.WatchJobRequest(job_id=args.job), metadata=metadata(args.token))
+    time.sleep(args.delay)
+    sequences, finished, terminal = [], [], ""
+    for event in call:
+        sequences.append(event.sequence)
+        if event.HasField("stage_finished"):
+            finished.append(event.stage_finished.summary.name)
+        if event.HasField("finished"):
+            terminal = pb.JobState.Name(event.finished.state)
+    print(json.dumps({"events": len(sequences),
+                      "increasing": all(a < b for a, b in zip(sequences, sequences[1:])),
+                      "stages_finished": finished, "terminal": terminal}))
+    return 0
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--server", default=os.environ.get("ANGIOMESH_SERVER", "127.0.0.1:50051"))
@@ -159,11 +178,15 @@ def main():
     b = sub.add_parser("bad-upload", help="send one malformed upload")
     b.add_argument("kind", choices=["truncated", "checksum", "header-mismatch", "unknown-encoding",
                                     "too-many-voxels", "oversized-chunk"])
+    w = sub.add_parser("slow-watch", help="watch a job but start reading only after a delay")
+    w.add_argument("job")
+    w.add_argument("--delay", type=float, default=3.0)
     args = parser.parse_args()
     options = [("grpc.max_send_message_length", 8 << 20)]
     with grpc.insecure_channel(args.server, options=options) as channel:
         stub = rpc.MeshingStub(channel)
-        return demo(stub, args) if args.command == "demo" else bad_upload(stub, args)
+        commands = {"demo": demo, "bad-upload": bad_upload, "slow-watch": slow_watch}
+        return commands[args.command](stub, args)
 
 
 if __name__ == "__main__":

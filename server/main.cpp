@@ -64,6 +64,7 @@ struct Flags {
   int max_queue = 1000;
   int max_running = 0;
   double job_timeout = 3600;
+  int subscriber_buffer = 64;
   double drain_timeout = 10;
   bool fail_interrupted = false;
   std::string tls_cert, tls_key, tls_client_ca, tokens;
@@ -97,6 +98,9 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(0, 256))->capture_default_str();
   app.add_option("--job-timeout", f.job_timeout, "Wall-time limit per job run, seconds")
       ->check(CLI::PositiveNumber)->capture_default_str();
+  app.add_option("--watch-buffer", f.subscriber_buffer,
+                 "Events buffered per watcher; a slower watcher is caught up from the store")
+      ->check(CLI::Range(1, 100000))->capture_default_str();
   app.add_option("--drain-timeout", f.drain_timeout,
                  "On SIGTERM, seconds to wait for running jobs to be re-queued")
       ->check(CLI::NonNegativeNumber)->capture_default_str();
@@ -152,6 +156,7 @@ int main(int argc, char** argv) {
     queue_options.max_running = f.max_running > 0 ? f.max_running : f.workers;
     queue_options.max_queued = f.max_queue;
     queue_options.job_timeout_s = f.job_timeout;
+    queue_options.subscriber_buffer = f.subscriber_buffer;
     queue_options.fail_interrupted = f.fail_interrupted;
     queue_options.max_voxels = f.max_voxels;
     queue_options.job_threads = f.job_threads;

@@ -337,6 +337,41 @@ TEST(ServerE2E, MalformedUploadStreamsAreRefusedByThePythonClient) {
   EXPECT_GT(angiomesh::mesh::read(tmp / "py.obj").face_count(), 0u);
 }
 
+TEST(ServerE2E, SlowWatchersNeitherBlockTheJobNorLoseEvents) {
+  if (!python_grpc_available()) GTEST_SKIP() << "/usr/bin/python3 lacks grpcio/grpc_tools";
+  TempDir tmp;
+  // Four events per watcher at most: a watcher that does not read overflows its buffer at once
+  // and is caught up from the store when it reads again.
+  Server server(tmp / "data", {"--watch-buffer", "4"});
+  const std::string id = submit_id(server, "phantom:tree");
+  ASSERT_FALSE(id.empty());
+  std::string watchers;
+  for (int i = 0; i < 4; ++i)
+    watchers += python_client() + " --server " + server.address() + " slow-watch " + id +
+                " --delay 8 > " + quote((tmp / ("w" + std::to_string(i) + ".json")).string()) +
+                " 2>&1 & ";
+  run_command("sh -c \"" + watchers + "wait\" > /dev/null 2>&1 &");
+  // The job runs to its end while nobody reads.
+  EXPECT_EQ(wait_state(server, id, {"SUCCEEDED", "FAILED", "CANCELLED"}, 7), "SUCCEEDED");
+  for (int i = 0; i < 4; ++i) {
+    const fs::path out = tmp / ("w" + std::to_string(i) + ".json");
+    json summary;
+    for (int wait = 0; wait < 300 && summary.is_null(); ++wait) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(100));
+      std::ifstream in(out);
+      std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+      summary = first_json(text);
+    }
+    ASSERT_FALSE(summary.is_null()) << "watcher " << i << " did not finish";
+    EXPECT_EQ(summary["terminal"], "SUCCEEDED") << summary.dump();
+    EXPECT_EQ(summary["increasing"], true) << summary.dump();
+    EXPECT_EQ(summary["stages_finished"].get<std::vector<std::string>>(),
+              angiomesh::pipeline::stage_names())
+        << "every stage_finished event reaches a slow watcher: " << summary.dump();
+    EXPECT_GT(summary["events"].get<int>(), 4) << "more events than the buffer holds";
+  }
+}
+
 TEST(ServerE2E, IdempotentResubmitReturnsTheSameJob) {
   TempDir tmp;
   Server server(tmp / "data");
