@@ -220,11 +220,8 @@ TEST(ConditioningTest, GivesTheSameSurfaceForAnyThreadCount) {
   EXPECT_EQ(b.points, c.output.points) << "and the same as with all threads";
 }
 
-TEST(ConditioningTest, RunRejectsAnOpenOrSplitSurfaceNamingTheDefect) {
-  PolygonSoup open = sphere({0, 0, 0}, 3);
-  open.faces.pop_back();
-  const auto msg = invalid_input_message([&] { conditioning::run(open); });
-  EXPECT_NE(msg.find("not closed"), std::string::npos) << msg;
+// Two disjoint spheres in one soup: two components.
+PolygonSoup two_spheres() {
   PolygonSoup two = sphere({0, 0, 0}, 3);
   const PolygonSoup other = sphere({10, 0, 0}, 3);
   const int32_t offset = int32_t(two.points.size());
@@ -233,6 +230,15 @@ TEST(ConditioningTest, RunRejectsAnOpenOrSplitSurfaceNamingTheDefect) {
     for (auto& v : f) v += offset;
     two.faces.push_back(f);
   }
+  return two;
+}
+
+TEST(ConditioningTest, RunRejectsAnOpenOrSplitSurfaceNamingTheDefect) {
+  PolygonSoup open = sphere({0, 0, 0}, 3);
+  open.faces.pop_back();
+  const auto msg = invalid_input_message([&] { conditioning::run(open); });
+  EXPECT_NE(msg.find("not closed"), std::string::npos) << msg;
+  const PolygonSoup two = two_spheres();
   const auto two_msg = invalid_input_message([&] { conditioning::run(two); });
   EXPECT_NE(two_msg.find("2 components"), std::string::npos) << two_msg;
 }
@@ -245,14 +251,7 @@ TEST(ConditioningTest, RejectsATorusNamingTheGenus) {
 }
 
 TEST(ConditioningTest, RejectsTwoComponentsNamingThem) {
-  PolygonSoup two = sphere({0, 0, 0}, 3);
-  const PolygonSoup other = sphere({10, 0, 0}, 3);
-  const int32_t offset = int32_t(two.points.size());
-  two.points.insert(two.points.end(), other.points.begin(), other.points.end());
-  for (auto f : other.faces) {
-    for (auto& v : f) v += offset;
-    two.faces.push_back(f);
-  }
+  const PolygonSoup two = two_spheres();
   const auto msg = invalid_input_message([&] { conditioning::prepare_surface(two); });
   EXPECT_NE(msg.find("2 components"), std::string::npos) << msg;
 }

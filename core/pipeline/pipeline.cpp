@@ -47,6 +47,7 @@ struct State {
   std::shared_ptr<PolygonSoup> mesh;  // the latest mesh artifact (the run's result mesh)
   double voxel_size = 0;              // mean spacing of the volume; 0 for a surface input
   TriMesh conditioned;                // stage 4 output, the reference of later distances
+  std::shared_ptr<const PolygonSoup> conditioned_soup;  // the same as a soup (its artifact)
   double target_edge_length = 0;      // mm, the value stage 4 used (auto resolved)
   skeleton::Skeleton skeleton;
   segmentation::Result segmentation;
@@ -190,6 +191,7 @@ nlohmann::json run_conditioning(State& s, const StageContext& ctx, Artifact& art
   s.target_edge_length = r.stats.target_edge_length;
   s.conditioned = std::move(r.mesh);
   s.mesh = std::make_shared<PolygonSoup>(mesh::to_soup(s.conditioned));
+  s.conditioned_soup = s.mesh;
   artifact.kind = Artifact::Kind::kMesh;
   artifact.mesh = s.mesh;
   nlohmann::json stats = conditioning::to_json(r.stats);
@@ -223,11 +225,12 @@ nlohmann::json run_segmentation(State& s, const StageContext& ctx, Artifact& art
 }
 
 // The pieces' meshes side by side (not merged), an intermediate artifact of stages 7 and 8.
-std::shared_ptr<PolygonSoup> pieces_soup(const std::vector<assembly::Piece>& pieces, int32_t kind) {
+// `tubes`: the tube pieces; else the junction and endpoint pieces.
+std::shared_ptr<PolygonSoup> pieces_soup(const std::vector<assembly::Piece>& pieces, bool tubes) {
   auto soup = std::make_shared<PolygonSoup>();
   auto& segment = soup->face_ints["segment"];
   for (const auto& piece : pieces) {
-    if ((kind == 0) != (piece.kind == 0)) continue;
+    if ((piece.kind == int32_t(segmentation::Kind::kTube)) != tubes) continue;
     const auto base = int32_t(soup->points.size());
     for (auto v : piece.mesh.vertices()) {
       const auto& p = piece.mesh.point(v);
@@ -275,7 +278,7 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
     s.pieces.push_back(std::move(piece));
   }
   artifact.kind = Artifact::Kind::kMesh;
-  artifact.mesh = pieces_soup(s.pieces, 1);
+  artifact.mesh = pieces_soup(s.pieces, false);
   return {{"mesher", "triangles"}, {"junctions", junctions}, {"faces", faces}};
 }
 
@@ -373,7 +376,7 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
     s.pieces.push_back(std::move(piece));
   }
   artifact.kind = Artifact::Kind::kMesh;
-  artifact.mesh = pieces_soup(s.pieces, 0);
+  artifact.mesh = pieces_soup(s.pieces, true);
   const double n = meshed.empty() ? 1.0 : double(meshed.size());
   return {{"tubes", meshed.size()},
           {"kept_as_triangles", kept},
@@ -398,7 +401,7 @@ nlohmann::json run_assembly(State& s, const StageContext& ctx, Artifact& artifac
   }
   std::sort(s.pieces.begin(), s.pieces.end(),
             [](const auto& a, const auto& b) { return a.segment < b.segment; });
-  auto r = assembly::run(points, s.pieces, mesh::to_soup(s.conditioned), {}, ctx);
+  auto r = assembly::run(points, s.pieces, *s.conditioned_soup, {}, ctx);
   s.final_report = r.report;
   s.mesh = std::make_shared<PolygonSoup>(std::move(r.mesh));
   artifact.kind = Artifact::Kind::kMesh;
