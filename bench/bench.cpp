@@ -3,6 +3,7 @@
 // Run one case per process so peak RSS belongs to that case (bench/run does that).
 #include "itk_fast_marching.h"
 
+#include "angiomesh/levelset/levelset.h"
 #include "angiomesh/mesh/report.h"
 #include "angiomesh/phantom/phantom.h"
 #include "angiomesh/pipeline/pipeline.h"
@@ -12,6 +13,7 @@
 #include <CLI/CLI.hpp>
 #include <nlohmann/json.hpp>
 #include <spdlog/spdlog.h>
+#include <algorithm>
 #include <fstream>
 #include <iostream>
 
@@ -19,8 +21,82 @@ namespace {
 
 using namespace angiomesh;
 
+// The level set against ITK's topology-checked fast marching over the same region: the same
+// volume, seeds and cost, both stopping once the arrival time passes the level t the pipeline
+// chose (ours with level = t given, so it does not march on to find t); then ITK once more,
+// stopped at the number of voxels ours conquered, since the two metrics (ours: 14-neighbour
+// steps with the directional cost; ITK: 6-neighbour eikonal, isotropic cost) cover slightly
+// different regions by the same time. Each timing is the best of `repeat` runs. Ours is timed by
+// levelset::Result::seconds (march and result arrays); ITK by its Update().
+nlohmann::json compare_with_itk(const Volume& normalized,
+                                const pipeline::StageReport& levelset_stage,
+                                const pipeline::Params& params, int repeat) {
+  const auto& ls = levelset_stage.stats;
+  std::vector<std::array<int, 3>> seeds;
+  std::vector<Eigen::Vector3i> our_seeds;
+  for (const auto& s : ls["seeds"]) {
+    seeds.push_back({s[0].get<int>(), s[1].get<int>(), s[2].get<int>()});
+    our_seeds.emplace_back(seeds.back()[0], seeds.back()[1], seeds.back()[2]);
+  }
+  const double level = ls["level"].get<double>();
+  levelset::Options options;
+  options.level = level;
+  options.cost_min = params.cost_min;
+  double ours_seconds = 1e300;
+  int64_t ours_conquered = 0, ours_pops = 0;
+  for (int n = 0; n < repeat; ++n) {
+    const auto r = levelset::run(normalized, our_seeds, options);
+    ours_seconds = std::min(ours_seconds, r.seconds);
+    ours_conquered = r.conquered;
+    ours_pops = r.popped;
+  }
+  const auto& sp = normalized.spacing;
+  auto itk_best = [&](int64_t target_alive) {
+    bench::ItkFastMarchingResult best;
+    best.seconds = 1e300;
+    for (int n = 0; n < repeat; ++n) {
+      const auto r =
+          bench::itk_fast_marching(normalized.dims, {sp.x(), sp.y(), sp.z()}, normalized.data,
+                                   seeds, level, params.cost_min, target_alive);
+      if (r.seconds < best.seconds) best = r;
+    }
+    return best;
+  };
+  const auto same_time = itk_best(0);
+  const auto same_count = itk_best(ours_conquered);
+  auto rate = [](int64_t voxels, double seconds) {
+    return seconds > 0 ? double(voxels) / seconds : 0.0;
+  };
+  const double ours_rate = rate(ours_conquered, ours_seconds);
+  auto itk_json = [&](const bench::ItkFastMarchingResult& r) {
+    return nlohmann::json{{"seconds", r.seconds},
+                          {"cpu_seconds", r.cpu_seconds},
+                          {"alive_voxels", r.alive},
+                          {"reached_voxels", r.reached},
+                          {"voxels_per_second", rate(r.alive, r.seconds)},
+                          {"speedup", ours_seconds > 0 ? r.seconds / ours_seconds : 0.0},
+                          {"rate_ratio", ours_rate / std::max(rate(r.alive, r.seconds), 1e-300)}};
+  };
+  const double stage_seconds = levelset_stage.seconds;
+  return {{"level", level},
+          {"repeat", repeat},
+          {"ours_seconds", ours_seconds},
+          {"ours_conquered_voxels", ours_conquered},
+          {"ours_heap_pops", ours_pops},
+          {"ours_voxels_per_second", ours_rate},
+          {"ours_stage_seconds", stage_seconds},
+          {"same_level", itk_json(same_time)},
+          {"same_count", itk_json(same_count)},
+          // The figures bench/run prints and earlier reports used.
+          {"seconds", same_time.seconds},
+          {"reached_voxels", same_time.alive},
+          {"voxels_per_second", rate(same_time.alive, same_time.seconds)},
+          {"speedup_levelset", ours_seconds > 0 ? same_time.seconds / ours_seconds : 0.0},
+          {"speedup_stage", stage_seconds > 0 ? same_time.seconds / stage_seconds : 0.0}};
+}
+
 nlohmann::json run_case(const std::string& name, const std::filesystem::path& data, bool with_itk,
-                        const std::string& until, const pipeline::Params& params) {
+                        const std::string& until, const pipeline::Params& params, int repeat) {
   pipeline::Input input;
   if (name.rfind("phantom:", 0) == 0) {
     phantom::Options o;
@@ -65,28 +141,9 @@ nlohmann::json run_case(const std::string& name, const std::filesystem::path& da
   }
   report["levelset_isosurface_seconds"] = ours_seconds;
   report["levelset_isosurface_cpu_seconds"] = ours_cpu;
-  if (with_itk && normalized) {
-    const auto& ls = result.stages.at(1).stats;
-    std::vector<std::array<int, 3>> seeds;
-    for (const auto& s : ls["seeds"]) seeds.push_back({s[0].get<int>(), s[1].get<int>(), s[2].get<int>()});
-    const double level = ls["level"].get<double>();
-    const auto& sp = normalized->spacing;
-    const auto itk = bench::itk_fast_marching(normalized->dims, {sp.x(), sp.y(), sp.z()},
-                                              normalized->data, seeds, level, params.cost_min);
-    const double ours_levelset = result.stages.at(1).seconds;
-    const double ours_levelset_cpu = result.stages.at(1).cpu_seconds;
-    report["itk_fast_marching"] = {
-        {"seconds", itk.seconds},
-        {"cpu_seconds", itk.cpu_seconds},
-        {"ours_levelset_cpu_seconds", ours_levelset_cpu},
-        {"speedup_levelset_cpu", ours_levelset_cpu > 0 ? itk.cpu_seconds / ours_levelset_cpu : 0.0},
-        {"reached_voxels", itk.reached},
-        {"voxels_per_second", itk.seconds > 0 ? double(itk.reached) / itk.seconds : 0.0},
-        {"ours_levelset_seconds", ours_levelset},
-        {"ours_conquered_voxels", ls["conquered_voxels"]},
-        {"speedup_levelset", ours_levelset > 0 ? itk.seconds / ours_levelset : 0.0},
-        {"speedup_levelset_isosurface", ours_seconds > 0 ? itk.seconds / ours_seconds : 0.0}};
-  }
+  if (with_itk && normalized)
+    report["itk_fast_marching"] =
+        compare_with_itk(*normalized, result.stages.at(1), params, repeat);
   return report;
 }
 
@@ -97,11 +154,14 @@ int main(int argc, char** argv) {
   std::string name = "phantom:paper-scale", out, until;
   std::string data = "../shared/data";
   bool no_itk = false;
+  int repeat = 3;
   app.add_option("--case", name, "phantom:NAME or a path relative to --data");
   app.add_option("--data", data, "The shared data folder");
   app.add_option("--out", out, "Write the JSON report here (default: stdout)");
   app.add_option("--until", until, "Last stage to run");
   app.add_flag("--no-itk", no_itk, "Skip the ITK fast-marching baseline");
+  app.add_option("--repeat", repeat, "Runs per level-set timing against ITK (best is kept)")
+      ->check(CLI::Range(1, 100));
   std::vector<std::string> sets;
   app.add_option("--set", sets, "Pipeline parameter key=value (repeatable)");
   CLI11_PARSE(app, argc, argv);
@@ -113,7 +173,7 @@ int main(int argc, char** argv) {
       if (eq == std::string::npos) throw InvalidInput("bench", "--set expects key=value, got " + kv);
       pipeline::apply(params, kv.substr(0, eq), kv.substr(eq + 1));
     }
-    auto report = run_case(name, data, !no_itk, until, params);
+    auto report = run_case(name, data, !no_itk, until, params, repeat);
     report["set"] = sets;
     if (out.empty()) std::cout << report.dump(2) << "\n";
     else std::ofstream(out) << report.dump(2) << "\n";

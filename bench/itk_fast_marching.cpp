@@ -1,6 +1,7 @@
 #include "itk_fast_marching.h"
 
 #include <itkFastMarchingImageFilterBase.h>
+#include <itkFastMarchingNumberOfElementsStoppingCriterion.h>
 #include <itkFastMarchingThresholdStoppingCriterion.h>
 #include <itkImage.h>
 #include <itkImageRegionConstIterator.h>
@@ -14,7 +15,8 @@ ItkFastMarchingResult itk_fast_marching(const std::array<int64_t, 3>& dims,
                                         const std::array<double, 3>& voxel_spacing,
                                         const std::vector<float>& normalized,
                                         const std::vector<std::array<int, 3>>& seeds,
-                                        double stopping_value, double cost_min) {
+                                        double stopping_value, double cost_min,
+                                        int64_t target_alive) {
   using Image = itk::Image<float, 3>;
   auto speed = Image::New();
   Image::RegionType region;
@@ -43,10 +45,17 @@ ItkFastMarchingResult itk_fast_marching(const std::array<int64_t, 3>& dims,
     trial->push_back(FastMarching::NodePairType(index, 0.0));
   }
   fm->SetTrialPoints(trial);
-  using Criterion = itk::FastMarchingThresholdStoppingCriterion<Image, Image>;
-  auto criterion = Criterion::New();
-  criterion->SetThreshold(stopping_value);
-  fm->SetStoppingCriterion(criterion);
+  if (target_alive > 0) {
+    using Criterion = itk::FastMarchingNumberOfElementsStoppingCriterion<Image, Image>;
+    auto criterion = Criterion::New();
+    criterion->SetTargetNumberOfElements(static_cast<itk::IdentifierType>(target_alive));
+    fm->SetStoppingCriterion(criterion);
+  } else {
+    using Criterion = itk::FastMarchingThresholdStoppingCriterion<Image, Image>;
+    auto criterion = Criterion::New();
+    criterion->SetThreshold(stopping_value);
+    fm->SetStoppingCriterion(criterion);
+  }
   fm->SetTopologyCheck(FastMarching::Strict);
   timespec c0{}, c1{};
   clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c0);
@@ -57,7 +66,11 @@ ItkFastMarchingResult itk_fast_marching(const std::array<int64_t, 3>& dims,
   clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c1);
   r.cpu_seconds = double(c1.tv_sec - c0.tv_sec) + 1e-9 * double(c1.tv_nsec - c0.tv_nsec);
   const float* out = fm->GetOutput()->GetBufferPointer();
-  for (size_t n = 0; n < normalized.size(); ++n) r.reached += out[n] <= stopping_value;
+  const unsigned char* label = fm->GetLabelImage()->GetBufferPointer();
+  for (size_t n = 0; n < normalized.size(); ++n) {
+    r.reached += out[n] <= stopping_value;
+    r.alive += label[n] == FastMarching::Traits::Alive;
+  }
   return r;
 }
 

@@ -3,7 +3,9 @@
 // of the tree phantom's segmentation.
 #include "angiomesh/junctions/cross_field.h"
 #include "angiomesh/junctions/cut_graph.h"
+#include "angiomesh/junctions/junction_mesher.h"
 #include "angiomesh/junctions/parametrisation.h"
+#include "angiomesh/junctions/quad_extraction.h"
 
 #include "angiomesh/conditioning/conditioning.h"
 #include "angiomesh/isosurface/isosurface.h"
@@ -13,6 +15,8 @@
 #include "angiomesh/segmentation/segmentation.h"
 #include "angiomesh/skeleton/skeleton.h"
 #include "angiomesh/util/error.h"
+
+#include <nlohmann/json.hpp>
 #include "support/test_support.h"
 
 #include <gtest/gtest.h>
@@ -23,6 +27,7 @@
 #include <map>
 #include <numbers>
 #include <set>
+#include <thread>
 
 namespace angiomesh {
 namespace {
@@ -148,6 +153,56 @@ TriMesh sphere_with_holes(int levels, const std::vector<Vector3d>& holes, double
     bool removed = false;
     for (const auto& h : holes) removed |= c.dot(h.normalized()) > std::cos(hole_angle);
     if (!removed) kept.push_back(tri);
+  }
+  // Clean interfaces, as the segmentation's planar cuts give: the boundary vertices move onto the
+  // circle at exactly `hole_angle` from their hole's axis, then the vertices near a hole are
+  // relaxed (a few Laplacian steps on the sphere) so the zigzag of removed faces leaves no
+  // distorted triangle.
+  // Ears (faces with two boundary edges) go first: their three corners would land on the circle.
+  std::map<std::pair<int32_t, int32_t>, int32_t> edge_use;
+  for (bool changed = true; changed;) {
+    edge_use.clear();
+    for (const auto& tri : kept)
+      for (int k = 0; k < 3; ++k)
+        ++edge_use[std::minmax(tri[size_t(k)], tri[size_t((k + 1) % 3)])];
+    const size_t before = kept.size();
+    std::erase_if(kept, [&](const auto& tri) {
+      int boundary = 0;
+      for (int k = 0; k < 3; ++k)
+        boundary += edge_use[std::minmax(tri[size_t(k)], tri[size_t((k + 1) % 3)])] == 1;
+      return boundary >= 2;
+    });
+    changed = kept.size() != before;
+  }
+  std::set<int32_t> rim;
+  for (const auto& [e, n] : edge_use)
+    if (n == 1) rim.insert({e.first, e.second});
+  auto nearest_hole = [&](const Vector3d& q) {
+    Vector3d best = holes.front().normalized();
+    for (const auto& h : holes)
+      if (q.dot(h.normalized()) > q.dot(best)) best = h.normalized();
+    return best;
+  };
+  for (int32_t v : rim) {
+    const Vector3d a = nearest_hole(p[size_t(v)]);
+    const Vector3d w = (p[size_t(v)] - p[size_t(v)].dot(a) * a).normalized();
+    p[size_t(v)] = std::cos(hole_angle) * a + std::sin(hole_angle) * w;
+  }
+  std::vector<std::set<int32_t>> neighbours(p.size());
+  for (const auto& [e, n] : edge_use) {
+    neighbours[size_t(e.first)].insert(e.second);
+    neighbours[size_t(e.second)].insert(e.first);
+  }
+  for (int iteration = 0; iteration < 5 && !holes.empty(); ++iteration) {
+    std::vector<Vector3d> next = p;
+    for (size_t v = 0; v < p.size(); ++v) {
+      if (rim.count(int32_t(v)) || neighbours[v].empty()) continue;
+      if (p[v].dot(nearest_hole(p[v])) < std::cos(hole_angle + 0.3)) continue;
+      Vector3d mean = Vector3d::Zero();
+      for (int32_t w : neighbours[v]) mean += p[size_t(w)];
+      next[v] = mean.normalized();
+    }
+    p = std::move(next);
   }
   return from_lists(p, kept);
 }
@@ -440,6 +495,8 @@ struct ParamCheck {
   int64_t singular_corners = 0, transitions = 0;
 };
 
+Vector3d to_eigen_point(const OpenMesh::Vec3d& p) { return {p[0], p[1], p[2]}; }
+
 double fraction(double x) { return std::abs(x - std::round(x)); }
 
 Eigen::Vector2d quarter_turn(Eigen::Vector2d x, int32_t r) {
@@ -645,6 +702,218 @@ TEST(Parametrisation, RejectsANonPositiveEdgeLength) {
       << "cut graph of another patch";
   o.stiffening_iterations = 101;
   EXPECT_THROW(junctions::parametrise(m, field, cut, o), InvalidInput);
+}
+
+
+// ---- Step 4 and the mesher: quad extraction, mesh_junction ----
+
+struct MeshCheck {
+  junctions::JunctionMesh result;
+  double worst_boundary_offset = 0;  // mm, output boundary vertex to the patch polylines
+  int64_t non_quads = 0;
+  int64_t euler = 0, boundary_loops = 0;
+  bool manifold = false, oriented = false;
+};
+
+double distance_to_segment(const Vector3d& p, const Vector3d& a, const Vector3d& b) {
+  const Vector3d e = b - a;
+  const double t = std::clamp((p - a).dot(e) / e.squaredNorm(), 0.0, 1.0);
+  return (p - (a + t * e)).norm();
+}
+
+// Meshes `m` and measures the result independently of its own statistics.
+MeshCheck check_mesh(const TriMesh& m, double h) {
+  MeshCheck out;
+  junctions::JunctionOptions o;
+  o.target_edge_length = h;
+  out.result = junctions::mesh_junction(m, junctions::boundary_loops(m), o);
+  const PolyMesh& q = out.result.mesh;
+  const auto rep = mesh::report(mesh::to_soup(q), nullptr, {false});
+  out.manifold = rep.manifold;
+  out.oriented = rep.oriented;
+  out.euler = rep.euler_characteristic;
+  out.boundary_loops = rep.boundary_loops;
+  for (auto f : q.faces()) out.non_quads += q.valence(f) != 4;
+  for (const auto& loop : out.result.boundary)
+    for (int32_t v : loop) {
+      const auto p = to_eigen_point(q.point(PolyMesh::VertexHandle(v)));
+      double best = 1e300;
+      for (auto hb : m.halfedges())
+        if (m.is_boundary(hb))
+          best = std::min(best, distance_to_segment(
+                                    p, to_eigen_point(m.point(m.from_vertex_handle(hb))),
+                                    to_eigen_point(m.point(m.to_vertex_handle(hb)))));
+      out.worst_boundary_offset = std::max(out.worst_boundary_offset, best);
+    }
+  return out;
+}
+
+void print_mesh(const std::string& name, const TriMesh& m, const MeshCheck& c, double h) {
+  const auto& s = c.result.stats;
+  std::printf("[ junctions ] mesh %s: %zu triangles → %lld faces (%lld quads, %lld other), "
+              "%lld singularities, %lld folded uv, %lld inverted, min scaled Jacobian %.3f, "
+              "Hausdorff %.3f h, %.3f s (param %.3f s)%s%s\n",
+              name.c_str(), m.n_faces(), (long long)s.faces, (long long)s.quads,
+              (long long)s.other_faces, (long long)s.singularities, (long long)s.flipped_uv_faces,
+              (long long)s.inverted_faces, s.min_scaled_jacobian,
+              s.hausdorff / h, s.seconds, s.parametrisation_seconds,
+              c.result.failure.empty() ? "" : ": ", c.result.failure.c_str());
+}
+
+// The properties every valid junction mesh has, measured from the mesh itself.
+void expect_valid_junction_mesh(const std::string& name, const TriMesh& m, const MeshCheck& c,
+                                double h, double hausdorff_bound = 0.25) {
+  const auto& r = c.result;
+  EXPECT_EQ(r.failure, "") << name;
+  const int64_t k = int64_t(junctions::boundary_loops(m).size());
+  EXPECT_GT(r.stats.faces, 0) << name;
+  EXPECT_EQ(c.non_quads, 0) << name << ": all faces quads";
+  EXPECT_EQ(r.stats.quads, r.stats.faces) << name;
+  EXPECT_EQ(r.stats.inverted_faces, 0) << name << ": no inverted quad";
+  EXPECT_GT(r.stats.min_scaled_jacobian, 0) << name;
+  EXPECT_TRUE(c.manifold && c.oriented) << name;
+  EXPECT_EQ(c.euler, 2 - k) << name << ": χ = 2 − k";
+  EXPECT_EQ(c.boundary_loops, k) << name;
+  EXPECT_LE(c.worst_boundary_offset, 1e-9 * h) << name << ": boundary vertices on the polylines";
+  EXPECT_LE(r.stats.hausdorff, hausdorff_bound * h) << name << ": Hausdorff to the patch";
+  ASSERT_EQ(int64_t(r.boundary.size()), k) << name;
+  const PolyMesh& q = r.mesh;
+  for (size_t i = 0; i < r.boundary.size(); ++i) {
+    const auto& loop = r.boundary[i];
+    EXPECT_GE(loop.size(), 3u) << name << ": interface " << i;
+    for (size_t j = 0; j < loop.size(); ++j) {
+      const auto he = q.find_halfedge(PolyMesh::VertexHandle(loop[j]),
+                                      PolyMesh::VertexHandle(loop[(j + 1) % loop.size()]));
+      EXPECT_TRUE(he.is_valid() && q.is_boundary(he))
+          << name << ": interface " << i << " vertices " << j << ", " << j + 1
+          << " are not consecutive along the quad mesh's boundary";
+    }
+  }
+}
+
+TEST(QuadExtraction, FlatSquareGivesTheExactGrid) {
+  const TriMesh m = flat_square(8);
+  const auto field = junctions::cross_field(m);
+  const auto cut = junctions::cut_graph(m, field);
+  junctions::ParametrisationOptions o;
+  o.target_edge_length = 0.25;
+  const auto param = junctions::parametrise(m, field, cut, o);
+  const auto q = junctions::extract_quads(m, cut, param);
+  EXPECT_EQ(q.failure, "");
+  EXPECT_EQ(q.mesh.n_vertices(), 25u) << "5 × 5 integer points";
+  EXPECT_EQ(q.mesh.n_faces(), 16u) << "4 × 4 cells";
+  EXPECT_EQ(q.quads, 16);
+  int64_t on_boundary = 0;
+  for (size_t v = 0; v < q.mesh.n_vertices(); ++v) {
+    const auto p = q.mesh.point(PolyMesh::VertexHandle(int(v)));
+    EXPECT_NEAR(p[0] * 4, std::round(p[0] * 4), 1e-12) << "vertex " << v << " on the grid";
+    EXPECT_NEAR(p[1] * 4, std::round(p[1] * 4), 1e-12) << "vertex " << v << " on the grid";
+    const bool boundary = p[0] < 1e-12 || p[0] > 1 - 1e-12 || p[1] < 1e-12 || p[1] > 1 - 1e-12;
+    EXPECT_EQ(q.boundary_halfedge[v] >= 0, boundary) << "vertex " << v;
+    on_boundary += boundary;
+  }
+  EXPECT_EQ(on_boundary, 16);
+  for (auto f : q.mesh.faces()) {
+    const auto n = q.mesh.calc_face_normal(f);
+    EXPECT_GT(n[2], 0.99) << "face " << f.idx() << " oriented as the square (+z)";
+  }
+}
+
+TEST(JunctionMesher, BuiltPatchesBecomeValidQuadMeshes) {
+  for (const auto& p : built_patches()) {
+    const double h = bbox_diagonal(p.mesh) / 10;
+    const auto c = check_mesh(p.mesh, h);
+    print_mesh(p.name, p.mesh, c, h);
+    expect_valid_junction_mesh(p.name, p.mesh, c, h);
+    EXPECT_GT(c.result.stats.singularities, 0) << p.name;
+  }
+}
+
+// The phantom's patches come from the whole upstream chain; a patch the method cannot mesh must
+// say why (the pipeline then falls back), and most must succeed.
+TEST(JunctionMesher, TreePhantomsJunctionsAndCapsBecomeValidQuadMeshesOrSayWhyNot) {
+  const auto& patches = tree_patches();
+  std::vector<NamedPatch> all;
+  for (size_t i = 0; i < patches.junctions.size(); ++i)
+    all.push_back({"junction " + std::to_string(i), patches.junctions[i]});
+  for (size_t i = 0; i < patches.caps.size(); ++i)
+    all.push_back({"cap " + std::to_string(i), patches.caps[i]});
+  int64_t valid = 0;
+  for (const auto& p : all) {
+    const double h = bbox_diagonal(p.mesh) / 10;
+    const auto c = check_mesh(p.mesh, h);
+    print_mesh(p.name, p.mesh, c, h);
+    EXPECT_LT(c.result.stats.seconds, 3.0) << p.name;
+    if (!c.result.failure.empty()) {
+      EXPECT_NE(c.result.failure.find_first_not_of(' '), std::string::npos);
+      continue;
+    }
+    ++valid;
+    expect_valid_junction_mesh(p.name, p.mesh, c, h, 0.35);
+  }
+  EXPECT_GE(valid, int64_t(all.size()) - 2) << "at most two phantom patches fail";
+}
+
+TEST(JunctionMesher, IsDeterministicAndThreadSafe) {
+  const auto patches = built_patches();
+  std::vector<junctions::JunctionMesh> serial, parallel(patches.size());
+  std::vector<junctions::JunctionOptions> options(patches.size());
+  for (size_t i = 0; i < patches.size(); ++i) {
+    options[i].target_edge_length = bbox_diagonal(patches[i].mesh) / 10;
+    serial.push_back(junctions::mesh_junction(patches[i].mesh,
+                                              junctions::boundary_loops(patches[i].mesh),
+                                              options[i]));
+  }
+  std::vector<std::thread> threads;
+  for (size_t i = 0; i < patches.size(); ++i)
+    threads.emplace_back([&, i] {
+      parallel[i] = junctions::mesh_junction(patches[i].mesh,
+                                             junctions::boundary_loops(patches[i].mesh),
+                                             options[i]);
+    });
+  for (auto& t : threads) t.join();
+  for (size_t i = 0; i < patches.size(); ++i) {
+    const auto a = mesh::to_soup(serial[i].mesh), b = mesh::to_soup(parallel[i].mesh);
+    EXPECT_EQ(a.points, b.points) << patches[i].name;
+    EXPECT_EQ(a.faces, b.faces) << patches[i].name;
+    EXPECT_EQ(serial[i].boundary, parallel[i].boundary) << patches[i].name;
+    EXPECT_EQ(serial[i].failure, parallel[i].failure) << patches[i].name;
+  }
+}
+
+TEST(JunctionMesher, SaysWhyWhenTheEdgeLengthIsTooLargeForTheInterfaces) {
+  const TriMesh m = hemisphere(12);
+  junctions::JunctionOptions o;
+  o.target_edge_length = 3 * bbox_diagonal(m);  // the equator is < 1 h long: < 3 vertices
+  const auto r = junctions::mesh_junction(m, junctions::boundary_loops(m), o);
+  std::printf("[ junctions ] h = bbox diagonal on the hemisphere: \"%s\"\n", r.failure.c_str());
+  EXPECT_FALSE(r.failure.empty()) << "a mesh too coarse for the tube mesher is not valid";
+  EXPECT_EQ(r.stats.faces == 0 || r.boundary.empty() || r.boundary[0].size() < 3, true)
+      << "nothing usable: no faces or an interface with < 3 vertices";
+}
+
+TEST(JunctionMesher, RejectsBadInput) {
+  const TriMesh m = hemisphere(6);
+  const auto loops = junctions::boundary_loops(m);
+  junctions::JunctionOptions o;
+  EXPECT_THROW(junctions::mesh_junction(m, loops, o), InvalidInput) << "h = 0";
+  o.target_edge_length = 0.3;
+  auto reversed = loops;
+  std::reverse(reversed[0].begin(), reversed[0].end());
+  EXPECT_THROW(junctions::mesh_junction(m, reversed, o), InvalidInput) << "loop against the "
+                                                                          "boundary halfedges";
+  EXPECT_THROW(junctions::mesh_junction(m, {}, o), InvalidInput) << "loop count";
+  auto shortened = loops;
+  shortened[0].pop_back();
+  EXPECT_THROW(junctions::mesh_junction(m, shortened, o), InvalidInput) << "loop not closed";
+  const TriMesh sphere = sphere_with_holes(1, {}, 0);
+  EXPECT_THROW(junctions::mesh_junction(sphere, {}, o), InvalidInput) << "no interface";
+  const TriMesh square = flat_square(4);
+  auto torus_like = junctions::boundary_loops(square);
+  EXPECT_NO_THROW(junctions::mesh_junction(square, torus_like, o)) << "a disk is a sphere with "
+                                                                      "one hole";
+  const auto stats = junctions::to_json(junctions::mesh_junction(m, loops, o).stats);
+  EXPECT_TRUE(stats.contains("hausdorff") && stats.contains("quads"));
 }
 
 }  // namespace

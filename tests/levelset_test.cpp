@@ -139,6 +139,78 @@ TEST(LevelsetTest, CancelsWithinASecond) {
   EXPECT_LT(seconds, 1.0) << "cancellation reaches the marching loop promptly";
 }
 
+// A box of uniform bright intensity: the cost is cost_min everywhere (no gradient, f = 1).
+Volume bright_box(int64_t nx, int64_t ny, int64_t nz, double spacing = 0.5) {
+  Volume v;
+  v.dims = {nx, ny, nz};
+  v.spacing = Eigen::Vector3d::Constant(spacing);
+  v.data.assign(static_cast<size_t>(v.voxel_count()), 1.f);
+  return v;
+}
+
+TEST(LevelsetTest, FillsTheVolumeUpToButNeverOntoItsBorder) {
+  const Volume v = bright_box(14, 11, 9);
+  levelset::Options o;
+  o.level = 1.0;  // far beyond any arrival time here (at most ~20 steps of cost_min · 0.87 mm)
+  const auto r = levelset::run(v, {Eigen::Vector3i(6, 5, 4)}, o);
+  int64_t border_inside = 0;
+  for (int64_t k = 0; k < v.dims[2]; ++k)
+    for (int64_t j = 0; j < v.dims[1]; ++j)
+      for (int64_t i = 0; i < v.dims[0]; ++i) {
+        const bool border = i == 0 || j == 0 || k == 0 || i == v.dims[0] - 1 ||
+                            j == v.dims[1] - 1 || k == v.dims[2] - 1;
+        border_inside += border && r.inside[v.index(i, j, k)];
+      }
+  EXPECT_EQ(border_inside, 0) << "the object never touches the volume border";
+  EXPECT_EQ(r.conquered, (v.dims[0] - 2) * (v.dims[1] - 2) * (v.dims[2] - 2))
+      << "a convex box is contractible: every voxel off the border is conquered in the end";
+  EXPECT_EQ(r.components, 1);
+  // Uniform cost: the arrival time along an axis is steps · cost_min · spacing, on the voxels
+  // next to the border (one-sided gradients there) as in the middle.
+  EXPECT_FLOAT_EQ(r.arrival[v.index(9, 5, 4)], float(3 * o.cost_min * 0.5));
+  EXPECT_FLOAT_EQ(r.arrival[v.index(1, 5, 4)], float(5 * o.cost_min * 0.5));
+  EXPECT_FLOAT_EQ(r.arrival[v.index(0, 5, 4)], float(6 * o.cost_min * 0.5))
+      << "border voxels are reached (they carry an arrival time) but not conquered";
+}
+
+TEST(LevelsetTest, GivesArrivalTimesExactlyWhereTheFrontReached) {
+  const Volume v = torus_volume();
+  levelset::Options o;
+  o.level = 0.05;  // level given: every conquered voxel is inside
+  const auto r = levelset::run(v, {levelset::automatic_seed(v)}, o);
+  const auto& offsets = levelset::neighbour_offsets();
+  int64_t reached = 0, unexplained = 0, missing = 0;
+  for (int64_t k = 1; k + 1 < v.dims[2]; ++k)
+    for (int64_t j = 1; j + 1 < v.dims[1]; ++j)
+      for (int64_t i = 1; i + 1 < v.dims[0]; ++i) {
+        const int64_t idx = v.index(i, j, k);
+        bool inside_neighbour = false;
+        for (const auto& d : offsets) {
+          const int64_t y = v.index(i + d.x(), j + d.y(), k + d.z());
+          inside_neighbour |= r.inside[y] != 0;
+          // Conquering a voxel gives every neighbour an arrival time.
+          if (r.inside[idx] && !std::isfinite(r.arrival[y])) ++missing;
+        }
+        if (!std::isfinite(r.arrival[idx])) continue;
+        ++reached;
+        if (!r.inside[idx] && !inside_neighbour) ++unexplained;
+      }
+  EXPECT_GT(reached, r.conquered) << "the front reaches a band around the object";
+  EXPECT_EQ(missing, 0) << "a neighbour of an inside voxel has no arrival time";
+  EXPECT_EQ(unexplained, 0) << "an arrival time on a voxel no inside voxel reaches";
+}
+
+TEST(LevelsetTest, ClipsTheArrivalArtifactAtTheGivenTime) {
+  const Volume v = torus_volume();
+  const auto r = levelset::run(v, {levelset::automatic_seed(v)});
+  const auto clipped = levelset::clipped_arrival(r, 2 * r.level);
+  ASSERT_EQ(clipped.size(), r.arrival.size());
+  int64_t wrong = 0;
+  for (size_t n = 0; n < clipped.size(); ++n)
+    wrong += clipped[n] != std::min(r.arrival[n], float(2 * r.level));
+  EXPECT_EQ(wrong, 0) << "each voxel holds min(eta, 2t), unreached voxels 2t";
+}
+
 TEST(LevelsetTest, MergesFrontsOfSeveralSeedsIntoOneObject) {
   const Volume v = torus_volume();
   const auto a = levelset::automatic_seed(v);

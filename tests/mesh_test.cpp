@@ -2,6 +2,7 @@
 // on the real surfaces in ../shared/data).
 #include "angiomesh/mesh/io.h"
 #include "angiomesh/mesh/report.h"
+#include "angiomesh/mesh/report_internal.h"
 #include "angiomesh/util/error.h"
 #include "support/test_support.h"
 
@@ -12,6 +13,7 @@
 #include <cstring>
 #include <fstream>
 #include <numbers>
+#include <random>
 
 namespace angiomesh::mesh {
 namespace {
@@ -309,6 +311,51 @@ TEST(MeshReport, FindsIntersectionsBetweenFacesSharingVertices) {
   // Shares edge 0-1 and continues in the plane on the other side: a valid fold-free pair.
   t.points[3] = {1, -1, 0};
   EXPECT_EQ(report(t).self_intersections, 0);
+}
+
+// A tangle of random triangles and quads over a small pool of points, so that many faces share
+// vertices or edges with faces they also cross, plus exactly repeated and coplanar neighbours.
+PolygonSoup tangle(int faces, int points, unsigned seed) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<double> u(0, 1);
+  std::uniform_int_distribution<int32_t> pick(0, points - 1);
+  PolygonSoup s;
+  for (int i = 0; i < points; ++i) s.points.emplace_back(u(rng), u(rng), 0.3 * u(rng));
+  for (int i = 0; i < 8; ++i) s.points[size_t(i)].z() = 0;  // a coplanar patch
+  for (int f = 0; f < faces; ++f) {
+    std::vector<int32_t> face;
+    const int n = f % 5 == 0 ? 4 : 3;
+    while (int(face.size()) < n) {
+      const int32_t v = f < 12 ? pick(rng) % 8 : pick(rng);
+      if (std::find(face.begin(), face.end(), v) == face.end()) face.push_back(v);
+    }
+    s.faces.push_back(face);
+  }
+  s.faces.push_back(s.faces[20]);  // a repeated face
+  return s;
+}
+
+TEST(MeshReport, SelfIntersectionTreeFindsEveryPairThatAllPairsFinds) {
+  for (const unsigned seed : {1u, 2u, 3u}) {
+    const PolygonSoup s = tangle(400, 150, seed);
+    const std::vector<char> skip(s.faces.size(), 0);
+    const int64_t all = detail::count_self_intersections_all_pairs(s, skip);
+    EXPECT_GT(all, 100) << "the tangle really is tangled (seed " << seed << ")";
+    EXPECT_EQ(detail::count_self_intersections(s, skip), all) << "seed " << seed;
+    EXPECT_EQ(report(s).self_intersections, all) << "the report counts the same pairs";
+  }
+}
+
+TEST(MeshReport, SelfIntersectionCountIsDeterministicOnALargeMesh) {
+  // 20k jittered triangles (edges ~0.03): hundreds of crossing pairs, found by parallel tasks.
+  PolygonSoup s = icosphere(5);
+  std::mt19937 rng(7);
+  std::normal_distribution<double> g(0, 0.01);
+  for (auto& p : s.points) p += Eigen::Vector3d(g(rng), g(rng), g(rng));
+  const std::vector<char> skip(s.faces.size(), 0);
+  const int64_t first = detail::count_self_intersections(s, skip);
+  EXPECT_GT(first, 100);
+  for (int i = 0; i < 3; ++i) EXPECT_EQ(detail::count_self_intersections(s, skip), first);
 }
 
 TEST(MeshReport, SelfIntersectionCheckCanBeSkipped) {

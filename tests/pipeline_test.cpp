@@ -11,6 +11,8 @@
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
+#include <set>
+
 namespace angiomesh {
 namespace {
 
@@ -185,15 +187,51 @@ TEST(PipelineTest, ASurfaceFileEntersAtConditioning) {
   EXPECT_THROW(pipeline::run({path, nullptr}, {}, o), InvalidInput) << "ends before it enters";
 }
 
-TEST(PipelineTest, RefusesTheMiqJunctionMesherItDoesNotHave) {
+// Junctions by MIQ (stage 7) hand their boundary vertices to the tubes (stage 8): the assembled
+// mesh is closed with no T-junction, and the junctions are quads.
+TEST(PipelineTest, MiqJunctionsMeetTheTubesInOneClosedQuadDominantMesh) {
   pipeline::Params p;
   pipeline::apply(p, "junction_mesher", "miq");
-  try {
-    pipeline::run(phantom_input(), p);
-    FAIL() << "junction_mesher=miq ran";
-  } catch (const InvalidInput& e) {
-    EXPECT_NE(std::string(e.what()).find("not available"), std::string::npos) << e.what();
-  }
+  pipeline::apply(p, "junction_fallback", "triangles");
+  const auto r = pipeline::run(phantom_input(), p);
+  ASSERT_TRUE(r.mesh);
+  const auto& result = r.report["result"];
+  EXPECT_EQ(result["closed"], true);
+  EXPECT_EQ(result["manifold"], true);
+  EXPECT_EQ(result["components"], 1);
+  EXPECT_EQ(result["genus"], 0);
+  EXPECT_EQ(result["inverted_faces"], 0);
+  const auto& junctions = r.stages[6].stats;
+  ASSERT_EQ(junctions["mesher"], "miq");
+  const int64_t patches = junctions["junctions"], kept = junctions["kept_as_triangles"];
+  EXPECT_GE(patches, 5);
+  EXPECT_LE(kept * 4, patches) << junctions.dump();
+  // Faces of the junctions and caps that MIQ meshed are quads.
+  const auto& kind = r.mesh->face_ints.at("kind");
+  const auto& segment = r.mesh->face_ints.at("segment");
+  std::set<int32_t> triangle_segments;
+  for (const auto& k : junctions["kept_as_triangles_junctions"])
+    for (int32_t g : k["segments"]) triangle_segments.insert(g);
+  int64_t miq_faces = 0, miq_quads = 0;
+  for (size_t f = 0; f < kind.size(); ++f)
+    if (kind[f] != 0 && !triangle_segments.count(segment[f])) {
+      ++miq_faces;
+      miq_quads += r.mesh->faces[f].size() == 4;
+    }
+  ASSERT_GT(miq_faces, 0);
+  EXPECT_EQ(miq_quads, miq_faces);
+  EXPECT_LT(result["angle_deviation_mean_deg"].get<double>(), 10.0);
+}
+
+TEST(PipelineTest, TrianglesJunctionMesherKeepsTheConditionedTriangles) {
+  pipeline::Params p;
+  pipeline::apply(p, "junction_mesher", "triangles");
+  pipeline::RunOptions o;
+  o.until = "junctions";
+  const auto r = pipeline::run(phantom_input(), p, o);
+  const auto& junctions = r.stages.back().stats;
+  EXPECT_EQ(junctions["mesher"], "triangles");
+  for (const auto& face : r.mesh->faces) ASSERT_EQ(face.size(), 3u);
 }
 
 }  // namespace

@@ -41,6 +41,8 @@ class Extractor {
             hi = {std::max(hi[0], i), std::max(hi[1], j), std::max(hi[2], k)};
           }
     if (hi[0] < 0) throw InvalidInput(kStage, "no vessel found: the level set is empty");
+    // About 2.5 vertices per inside voxel on vessel trees: reserving avoids rehashing the map.
+    vertex_of_edge_.reserve(static_cast<size_t>(3 * std::max<int64_t>(ls_.conquered, 1)));
     for (int64_t k = std::max<int64_t>(lo[2] - 1, 0); k <= std::min(hi[2], d[2] - 2); ++k) {
       ctx_.cancel.throw_if_cancelled(kStage);
       ctx_.progress(double(k - lo[2] + 1) / double(hi[2] - lo[2] + 2), "marching tetrahedra");

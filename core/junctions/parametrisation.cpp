@@ -10,10 +10,12 @@
 #include <algorithm>
 #include <array>
 #include <chrono>
+#include <cstdlib>
 #include <cmath>
 #include <map>
 #include <optional>
 #include <set>
+#include <tuple>
 
 namespace angiomesh::junctions {
 namespace {
@@ -53,8 +55,11 @@ class Eliminator {
   }
 
   // Adds row · x = rhs. Returns the residual |rhs − row · x| of a redundant equality (0 when the
-  // equality eliminated a variable).
+  // equality eliminated a variable). The substitution is logged so that shift_last() can change
+  // the right-hand side of this last equality afterwards.
   double add(const Row& row, double rhs) {
+    last_pivot_ = -1;
+    last_users_.clear();
     Expr r = reduce(row, rhs);
     if (r.terms.empty()) return std::abs(r.constant);
     int32_t p = r.terms.begin()->first;
@@ -68,6 +73,7 @@ class Eliminator {
     for (int32_t u : users_[size_t(p)]) {  // substitute p into every expression using it
       Expr& eu = *expr_[size_t(u)];
       const double c = eu.terms.at(p);
+      last_users_.emplace_back(u, c);
       eu.terms.erase(p);
       eu.constant += c * e.constant;
       for (const auto& [j, a] : e.terms) {
@@ -84,8 +90,32 @@ class Eliminator {
     users_[size_t(p)].clear();
     for (const auto& [j, a] : e.terms) users_[size_t(j)].insert(p);
     expr_[size_t(p)] = std::move(e);
+    last_pivot_ = p;
+    last_coefficient_ = ap;
     ++eliminated_;
     return 0;
+  }
+
+  // Changes the right-hand side of the last add() by delta (no-op if it was redundant): the
+  // elimination is linear, so only the constants of the pivot and of its users move.
+  void shift_last(double delta) {
+    if (last_pivot_ < 0) return;
+    const double d = delta / last_coefficient_;
+    expr_[size_t(last_pivot_)]->constant += d;
+    for (const auto& [u, c] : last_users_) expr_[size_t(u)]->constant += c * d;
+  }
+
+  // Variable i is fixed to a constant by the equalities so far.
+  bool determined(int32_t i) const {
+    return expr_[size_t(i)] && expr_[size_t(i)]->terms.empty();
+  }
+  double constant(int32_t i) const { return expr_[size_t(i)]->constant; }
+  // The value of variable i when the free variables take their values in x.
+  double value(int32_t i, const Eigen::VectorXd& x) const {
+    if (!expr_[size_t(i)]) return x[i];
+    double v = expr_[size_t(i)]->constant;
+    for (const auto& [j, c] : expr_[size_t(i)]->terms) v += c * x[j];
+    return v;
   }
 
   bool is_free(int32_t i) const { return !expr_[size_t(i)]; }
@@ -97,6 +127,9 @@ class Eliminator {
   std::vector<std::optional<Expr>> expr_;
   std::vector<std::set<int32_t>> users_;  // free variable → eliminated variables using it
   int32_t eliminated_ = 0;
+  int32_t last_pivot_ = -1;  // the variable the last add() eliminated, −1 if redundant
+  double last_coefficient_ = 1;
+  std::vector<std::pair<int32_t, double>> last_users_;  // (expression, coefficient of the pivot)
 };
 
 double evaluate(const Row& row, const Eigen::VectorXd& x) {
@@ -146,14 +179,21 @@ class Parametriser {
       solve();
       if (pass == 0) out_.relaxed_energy = energy();
       if (options_.rounding == Rounding::kNone) break;
-      greedy_rounding();  // MIQ's greedy mixed-integer rounding
-      const int64_t folds = flips();
+      batched_rounding();  // MIQ's greedy mixed-integer rounding, many quantities per solve
+      int64_t folds = flips();
+      // Stiffening with the integers kept: one solve each.
+      for (int32_t i = 0; folds > 0 && i < kFixedStiffening; ++i) {
+        stiffen();
+        solve();
+        folds = flips();
+        ++out_.stiffened_solves;
+      }
       if (best_folds < 0 || folds < best_folds) {
         best_folds = folds;
         best_x = x_;
         best_rounded = out_.rounded;
       }
-      if (folds == 0 || pass == options_.stiffening_iterations) break;
+      if (folds == 0 || pass == options_.stiffening_iterations || pass >= kPasses) break;
       stiffen();  // MIQ's local stiffening, then round again
       ++out_.stiffening_iterations;
     }
@@ -256,8 +296,8 @@ class Parametriser {
     equalities_.emplace_back(row, rhs);
   }
 
-  void add_quantity(Row row, int32_t priority) {
-    quantities_.push_back(std::move(row));
+  void add_quantity(int32_t variable, int32_t priority) {
+    quantities_.push_back(variable);
     priority_.push_back(priority);
   }
 
@@ -279,7 +319,7 @@ class Parametriser {
           add_equality(row, 0);
         }
       }
-      for (int c = 0; c < 2; ++c) add_quantity(Row{{t + c, 1.0}}, 2);
+      for (int c = 0; c < 2; ++c) add_quantity(t + c, 2);
     }
   }
 
@@ -296,7 +336,7 @@ class Parametriser {
       const int32_t a = wedge(f, mesh_.from_vertex_handle(h));
       const int32_t b = wedge(f, mesh_.to_vertex_handle(h));
       add_equality(Row{{uv(a, c), 1.0}, {uv(b, c), -1.0}}, 0);
-      add_quantity(Row{{uv(a, c), 1.0}}, 0);
+      add_quantity(uv(a, c), 0);
     }
   }
 
@@ -315,7 +355,7 @@ class Parametriser {
     for (const auto& s : cut_.field.singularities) singular[size_t(s.vertex)] = 1;
     for (int32_t w = 0; w < wedges_; ++w)
       if (singular[size_t(cut_.wedge_vertex[size_t(w)])])
-        for (int c = 0; c < 2; ++c) add_quantity(Row{{uv(w, c), 1.0}}, 1);
+        for (int c = 0; c < 2; ++c) add_quantity(uv(w, c), 1);
     out_.integer_quantities = int64_t(quantities_.size());
   }
 
@@ -361,7 +401,9 @@ class Parametriser {
       for (int32_t k = 0; k < n; ++k) trace += M.coeff(k, k);
       const double ridge = 1e-12 * trace / n;
       for (int32_t k = 0; k < n; ++k) M.coeffRef(k, k) += ridge;
+      const auto tf0 = std::chrono::steady_clock::now();
       Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>> ldlt(M);
+      spdlog::debug("MIQ2 solve: n {} triplets {} M nnz {} L nnz? factor {:.4f}s", n, triplets.size(), M.nonZeros(), std::chrono::duration<double>(std::chrono::steady_clock::now() - tf0).count());
       if (ldlt.info() != Eigen::Success)
         throw InternalError("junctions", "parametrisation: the factorisation failed");
       y = ldlt.solve(AP.transpose() * b);
@@ -420,72 +462,97 @@ class Parametriser {
     return n;
   }
 
-  // The free quantity of the lowest priority class nearest to an integer; −1 when none is left.
-  // Quantities that the fixed ones already determine are marked done.
-  int32_t next_quantity(std::vector<char>& done) const {
-    int32_t best = -1;
-    double best_distance = 2;
-    int32_t best_priority = 3;
-    for (size_t q = 0; q < quantities_.size(); ++q) {
-      if (done[q] || priority_[q] > best_priority) continue;
-      if (elim_->reduce(quantities_[q]).terms.empty()) {
-        done[q] = 1;
-        continue;
+  // Greedy rounding in batches (the "multiple rounding" of CoMISo's MISolver): after each solve,
+  // every undetermined quantity of the lowest class left whose value is within kBatchDistance of
+  // an integer is rounded, nearest first, with the equalities updated after each one; then one
+  // solve. At least the nearest quantity is rounded per solve; after kMaxSolves solves of a pass
+  // the rest of each class is rounded at once. Quantities that the fixed ones determine are
+  // skipped. A rounding that leaves an already-determined quantity at a fraction (a half-integer
+  // singularity through det(I − R^r) = 2) takes the other neighbouring integer when that creates
+  // none.
+  void batched_rounding() {
+    std::vector<char> done(quantities_.size(), 0);
+    for (int32_t pass_solves = 0;; ++pass_solves) {
+      int32_t cls = 3;
+      for (size_t q = 0; q < quantities_.size(); ++q) {
+        if (done[q]) continue;
+        if (elim_->determined(quantities_[q])) {
+          done[q] = 1;
+          continue;
+        }
+        cls = std::min(cls, priority_[q]);
       }
-      const double v = evaluate(quantities_[q], x_);
-      const double d = std::abs(v - std::round(v));
-      if (priority_[q] < best_priority || d < best_distance) {
-        best_priority = priority_[q];
-        best_distance = d;
-        best = int32_t(q);
+      if (cls == 3) break;
+      std::vector<std::pair<double, int32_t>> candidates;  // (distance to an integer, quantity)
+      for (size_t q = 0; q < quantities_.size(); ++q) {
+        if (done[q] || priority_[q] != cls) continue;
+        const double v = elim_->value(quantities_[q], x_);
+        candidates.emplace_back(std::abs(v - std::round(v)), int32_t(q));
       }
+      std::sort(candidates.begin(), candidates.end());
+      const bool all = pass_solves >= kMaxSolves;
+      int64_t fractional = implied_fractions();
+      int32_t batch = 0;
+      for (const auto& [distance, q] : candidates) {
+        if (batch > 0 && !all && distance > (cls == 0 ? kBatch0 : kBatchDistance)) break;
+        done[size_t(q)] = 1;
+        if (elim_->determined(quantities_[size_t(q)])) continue;
+        fractional = round_quantity(q, fractional);
+        ++batch;
+      }
+      solve();
+      spdlog::debug("junctions: rounded {} quantities of class {} in one solve, energy {:.4g}, "
+                    "{} folded, {} fractional",
+                    batch, cls, energy(), flips(), fractional);
     }
-    return best;
   }
 
-  // MIQ's greedy rounding, one quantity per re-solve. Where the nearest integer folds triangles
-  // that the current solution does not fold (typically a singularity one ring from an interface
-  // pulled onto the interface's iso-line), the other neighbouring integer is tried too and the
-  // choice with fewer folds (then lower energy) is kept.
-  void greedy_rounding() {
-    std::vector<char> done(quantities_.size(), 0);
-    int64_t folded = flips();
-    for (int32_t q = next_quantity(done); q >= 0; q = next_quantity(done)) {
-      done[size_t(q)] = 1;
-      const Row& row = quantities_[size_t(q)];
-      const double value = evaluate(row, x_);
-      const double nearest = std::round(value);
-      const Eliminator before = *elim_;
-      elim_->add(row, nearest);
-      solve();
-      int64_t folded_nearest = flips();
-      double chosen = nearest;
-      if (folded_nearest > folded) {
-        Eliminator with_nearest = std::move(*elim_);
-        Eigen::VectorXd x_nearest = x_;
-        const double energy_nearest = energy();
-        const double other = value >= nearest ? nearest + 1 : nearest - 1;
-        elim_ = before;
-        elim_->add(row, other);
-        solve();
-        const int64_t folded_other = flips();
-        if (folded_other < folded_nearest ||
-            (folded_other == folded_nearest && energy() < energy_nearest)) {
-          chosen = other;
-          folded_nearest = folded_other;
-        } else {
-          elim_ = std::move(with_nearest);
-          x_ = std::move(x_nearest);
-        }
-      }
-      folded = folded_nearest;
-      ++out_.rounded;
-      spdlog::debug(
-          "junctions: rounded quantity {} (class {}) {:.4f} → {}, energy {:.4g}, "
-          "{} folded",
-          q, priority_[size_t(q)], value, chosen, energy(), folded);
-    }
+  // Fixes quantity q to the integer nearest to its current value (the free variables at x_, the
+  // equalities so far), or to the other neighbouring integer if that leaves fewer implied
+  // quantities fractional. Returns the number of fractional implied quantities after.
+  int64_t round_quantity(int32_t q, int64_t fractional_before) {
+    const int32_t var = quantities_[size_t(q)];
+    const double value = elim_->value(var, x_);
+    const double nearest = std::round(value);
+    elim_->add(Row{{var, 1.0}}, nearest);
+    ++out_.rounded;
+    int64_t fractional = implied_fractions();
+    if (fractional <= fractional_before) return fractional;
+    const double step = value >= nearest ? 1.0 : -1.0;
+    elim_->shift_last(step);
+    const int64_t other = implied_fractions();
+    if (other < fractional) return other;
+    elim_->shift_last(-step);
+    spdlog::debug("junctions: rounding quantity {} (class {}, var {}, {:.3f}) leaves {} implied quantities fractional", q,
+                  priority_[size_t(q)], var, value, fractional);
+    for (size_t k = 0; k < quantities_.size(); ++k)
+      if (elim_->determined(quantities_[k]) && std::abs(elim_->constant(quantities_[k]) - std::round(elim_->constant(quantities_[k]))) > 1e-6)
+        spdlog::debug("   fractional q {} class {} var {} = {}", k, priority_[k], quantities_[k], elim_->constant(quantities_[k]));
+    return fractional;
   }
+
+  // Integer quantities that the equalities fixed so far determine completely but at a value that
+  // is not an integer (e.g. a singularity at a half-integer point, implied through
+  // t = (I − R^r)·x_s, det 2, by translations or interface iso-values).
+  int64_t implied_fractions() const {
+    int64_t n = 0;
+    for (int32_t var : quantities_)
+      if (elim_->determined(var)) {
+        const double c = elim_->constant(var);
+        n += std::abs(c - std::round(c)) > 1e-6;
+      }
+    return n;
+  }
+
+  // MIQ2-TEMP env overrides for tuning
+  static double envd(const char* n, double d) { const char* v = std::getenv(n); return v ? std::atof(v) : d; }
+  const double kBatchDistance = envd("MIQ_BATCH", 0.2);  // quantities this close to an integer are
+                                                  // rounded together
+  const int32_t kMaxSolves = int32_t(envd("MIQ_MAXSOLVES", 12));       // solves per rounding pass before the rest of
+                                                  // each class is rounded at once
+  const int32_t kFixedStiffening = int32_t(envd("MIQ_FIXSTIFF", 5));  // stiffened re-solves with the integers kept
+  const int32_t kPasses = int32_t(envd("MIQ_PASSES", 100));
+  const double kBatch0 = envd("MIQ_BATCH0", 0.2);
 
   void write_result() {
     out_.energy = energy();
@@ -513,7 +580,7 @@ class Parametriser {
   std::optional<Eliminator> elim_;
   std::vector<EnergyRow> energy_;
   std::vector<std::pair<Row, double>> equalities_;  // transitions and boundary iso-lines
-  std::vector<Row> quantities_;                     // linear forms that must be integers
+  std::vector<int32_t> quantities_;                 // variables that must be integers
   std::vector<int32_t> priority_;                   // per quantity: rounding class, 0 first
   Eigen::VectorXd x_;
   std::vector<double> stiffness_;  // #F, the weight of each face's energy (MIQ's stiffening)

@@ -26,9 +26,11 @@
 // is fixed or implied. Each step refactors from scratch (no incremental update). Order: boundary
 // iso-values and singular wedges first, translations last (a translation rounded before the
 // singularity its cut ends at can imply a half-integer singularity, t = (I − R^r)·x_s). Where the
-// nearest integer folds triangles, the other neighbouring integer is tried. If the result still
-// folds, the whole rounding is re-run with the distorted faces' weights raised (MIQ's local
-// stiffening), up to stiffening_iterations times; the least folded last pass is returned.
+// nearest integer folds triangles or leaves an already-determined integer quantity fractional (a
+// half-integer singularity through det(I − R^r) = 2), the other neighbouring integer is tried. If
+// the result still folds, the whole rounding is re-run with the distorted faces' weights raised
+// (MIQ's local stiffening), up to stiffening_iterations times; the least folded last pass is
+// returned.
 #include "angiomesh/junctions/cross_field.h"
 #include "angiomesh/junctions/cut_graph.h"
 #include "angiomesh/mesh/mesh.h"
@@ -68,6 +70,7 @@ struct Parametrisation {
   int64_t rounded = 0;               // those fixed by a rounding step (the rest were implied)
   int64_t solves = 0;                // factorisations + solves, all passes
   int64_t stiffening_iterations = 0;  // rounding passes after the first
+  int64_t stiffened_solves = 0;       // re-solves with stiffened faces and the integers kept
   int64_t flipped_faces = 0;         // faces with (u, v) signed area ≤ 0
   double max_constraint_residual = 0;  // largest violation of a transition or boundary equality
   double seconds = 0;

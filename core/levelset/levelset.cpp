@@ -9,9 +9,12 @@
 #include <bit>
 #include <chrono>
 #include <cmath>
+#include <functional>
 #include <limits>
 #include <numeric>
 #include <sstream>
+
+#include <sys/mman.h>
 
 namespace angiomesh::levelset {
 namespace {
@@ -82,38 +85,70 @@ const LinkTables& link_tables() {
   return tables;
 }
 
-// Monotone priority queue on 64-bit keys (radix heap, Ahuja et al. 1990): amortised O(log C)
-// with a few sequential vector pushes instead of a binary heap's scattered swaps. Keys are
+// Priority queue on 64-bit keys: a radix heap (Ahuja et al. 1990), amortised O(log C) with a few
+// sequential vector pushes instead of a binary heap's scattered swaps. Keys are
 // (arrival-time float bits << 33 | voxel index), so pops come in arrival order with ties broken by
-// voxel index.
-class RadixHeap {
+// voxel index. Two additions:
+// - Look-ahead: right after a pop the next minimum is brought to the front, so the march can
+//   prefetch the cell of the voxel it conquers next while it conquers this one (that pop is a
+//   cache miss otherwise: the front is wider than the caches).
+// - Keys below the radix part's base (the look-ahead minimum) wait in a small binary heap. Besides
+//   the look-ahead this takes the keys the march pushes *below the last pop*: a voxel conquered on
+//   a retry keeps its earlier arrival time, so its neighbours can arrive before the front. A bare
+//   radix heap files such keys into a wrong bucket and pops them out of order; here every pop is
+//   the smallest key present.
+class MonotoneQueue {
  public:
   bool empty() const { return size_ == 0; }
-  uint64_t last() const { return last_; }
+  uint64_t current() const { return current_; }  // the key popped last
+  // The key pop() returns next, if nothing smaller is pushed before. Precondition: !empty().
+  uint64_t peek() {
+    refill();
+    uint64_t key = buckets_[0].empty() ? ~uint64_t{0} : buckets_[0].back();
+    return early_.empty() ? key : std::min(key, early_.front());
+  }
   void push(uint64_t key) {
-    buckets_[bucket(key)].push_back(key);
+    if (key < last_) {
+      early_.push_back(key);
+      std::push_heap(early_.begin(), early_.end(), std::greater<>());
+    } else {
+      buckets_[bucket(key)].push_back(key);
+    }
     ++size_;
   }
   uint64_t pop() {
-    if (buckets_[0].empty()) {
-      size_t b = 1;
-      while (buckets_[b].empty()) ++b;
-      last_ = *std::min_element(buckets_[b].begin(), buckets_[b].end());
-      for (uint64_t key : buckets_[b]) buckets_[bucket(key)].push_back(key);
-      buckets_[b].clear();
+    refill();
+    uint64_t key;
+    if (!early_.empty() && (buckets_[0].empty() || early_.front() < buckets_[0].back())) {
+      std::pop_heap(early_.begin(), early_.end(), std::greater<>());
+      key = early_.back();
+      early_.pop_back();
+    } else {
+      key = buckets_[0].back();
+      buckets_[0].pop_back();
     }
-    const uint64_t key = buckets_[0].back();
-    buckets_[0].pop_back();
     --size_;
+    current_ = key;
     return key;
   }
 
  private:
+  // Moves the smallest key of the radix part into bucket 0 (which holds keys equal to last_).
+  void refill() {
+    if (!buckets_[0].empty() || size_ == early_.size()) return;
+    size_t b = 1;
+    while (buckets_[b].empty()) ++b;
+    last_ = *std::min_element(buckets_[b].begin(), buckets_[b].end());
+    for (uint64_t key : buckets_[b]) buckets_[bucket(key)].push_back(key);
+    buckets_[b].clear();
+  }
   size_t bucket(uint64_t key) const {
     return key == last_ ? 0 : size_t(64 - std::countl_zero(key ^ last_));
   }
   std::array<std::vector<uint64_t>, 65> buckets_;
+  std::vector<uint64_t> early_;  // min-heap of the keys below last_
   uint64_t last_ = 0;
+  uint64_t current_ = 0;
   size_t size_ = 0;
 };
 
@@ -141,26 +176,71 @@ class UnionFind {
   std::vector<int> parent_;
 };
 
-// The march of paper §2.1 on the Freudenthal triangulation; see levelset.h. Per-voxel state lives
-// in ZeroedArrays, so memory is touched only where the front goes: η is meaningful only where
-// state != kFree, and labels are 1-based (0 = none).
+// Asks for transparent huge pages on the whole 2 MiB pages inside [data, data + bytes). The
+// volume-sized arrays are touched over most of their extent even when the front covers a few per
+// cent of the voxels (a vessel tree spans the volume), and on a virtual machine a 4 KiB page fault
+// costs microseconds: one 2 MiB fault replaces 512 of them. A no-op where THP is off.
+void advise_huge_pages(void* data, size_t bytes) {
+  constexpr uintptr_t kHuge = uintptr_t{2} << 20;
+  const uintptr_t begin = (reinterpret_cast<uintptr_t>(data) + kHuge - 1) & ~(kHuge - 1);
+  const uintptr_t end = (reinterpret_cast<uintptr_t>(data) + bytes) & ~(kHuge - 1);
+  if (end > begin) madvise(reinterpret_cast<void*>(begin), end - begin, MADV_HUGEPAGE);
+}
+
+// A volume-sized std::vector filled with `value`, on huge pages (reserve maps fresh, untouched
+// memory; the advice applies before the fill faults it in).
+template <class T>
+std::vector<T> filled_vector(size_t count, T value) {
+  std::vector<T> v;
+  v.reserve(count);
+  advise_huge_pages(v.data(), count * sizeof(T));
+  v.assign(count, value);
+  return v;
+}
+
+// Exact n / d for n < 2^33 and 1 < d < 2^31 by one multiply-high with ceil(2^64 / d)
+// (Granlund–Montgomery): the march needs voxel coordinates at every pop, and this saves two
+// 64-bit hardware divisions there. The volume has at least 3 voxels per axis and < 2^33 voxels.
+class Divider {
+ public:
+  Divider() = default;
+  explicit Divider(uint64_t d) : magic_(~uint64_t{0} / d + 1) {}
+  uint64_t operator()(uint64_t n) const {
+    __extension__ using Wide = unsigned __int128;
+    return uint64_t((Wide(n) * magic_) >> 64);
+  }
+
+ private:
+  uint64_t magic_ = 0;
+};
+
+// The march of paper §2.1 on the Freudenthal triangulation; see levelset.h. Per voxel one 8-byte
+// cell {η, state | label << 2}, so a neighbour's state and arrival time share a cache line; cells
+// start zeroed (free, no label) without touching memory. η is meaningful only where state is not
+// free; labels are 1-based (0 = none).
 class Marcher {
  public:
   Marcher(const Volume& volume, const Options& options, const StageContext& context)
-      : v_(volume), o_(options), ctx_(context), tables_(link_tables()) {
+      : v_(volume), f_(volume.data.data()), o_(options), ctx_(context), tables_(link_tables()) {
     const auto& d = v_.dims;
+    stride_ = {1, d[0], d[0] * d[1]};
+    div_i_ = Divider(uint64_t(d[0]));
+    div_j_ = Divider(uint64_t(d[1]));
+    const double mean_spacing = v_.spacing.mean();
     for (int n = 0; n < kLink; ++n) {
       const auto& off = tables_.offsets[n];
-      step_[n] = off.x() + d[0] * (off.y() + d[1] * int64_t(off.z()));
+      step_[n] = off.x() * stride_[0] + off.y() * stride_[1] + off.z() * stride_[2];
       const Eigen::Vector3d delta = off.cast<double>().cwiseProduct(v_.spacing);
       length_[n] = delta.norm();
       unit_[n] = delta / length_[n];
+      // Central difference (f(y + e_a) − f(y − e_a)) / (2 h_a) · mean spacing, dotted with the
+      // step's direction: one weight per axis.
+      for (int a = 0; a < 3; ++a) weight_[n][a] = unit_[n][a] * mean_spacing / (2 * v_.spacing[a]);
     }
-    mean_spacing_ = v_.spacing.mean();
+    mean_spacing_ = mean_spacing;
     const size_t count = static_cast<size_t>(v_.voxel_count());
-    eta_ = ZeroedArray<float>(count);
-    state_ = ZeroedArray<uint8_t>(count);
-    label_ = ZeroedArray<int32_t>(count);
+    cells_ = ZeroedArray<Cell>(count);
+    advise_huge_pages(cells_.data(), count * sizeof(Cell));
     uf_.add();  // label 0: none
   }
 
@@ -168,9 +248,9 @@ class Marcher {
     const auto start = std::chrono::steady_clock::now();
     for (const auto& s : seeds) {
       const int64_t idx = v_.index(s.x(), s.y(), s.z());
-      if (state_[idx] != uint8_t(VoxelState::kFree)) continue;
-      state_[idx] = uint8_t(VoxelState::kFront);
-      eta_[idx] = 0;
+      if (cells_[idx].tag != kFree) continue;
+      cells_[idx] = {0.f, kFront};
+      touched_.push_back(idx);
       is_seed_.push_back(idx);
       heap_.push(make_key(0, idx));
     }
@@ -182,41 +262,70 @@ class Marcher {
   }
 
  private:
-  static constexpr uint8_t kFree = uint8_t(VoxelState::kFree);
-  static constexpr uint8_t kFront = uint8_t(VoxelState::kFront);
-  static constexpr uint8_t kConquered = uint8_t(VoxelState::kConquered);
-  static constexpr uint8_t kBlocked = uint8_t(VoxelState::kBlocked);
+  static constexpr uint32_t kFree = uint32_t(VoxelState::kFree);
+  static constexpr uint32_t kFront = uint32_t(VoxelState::kFront);
+  static constexpr uint32_t kConquered = uint32_t(VoxelState::kConquered);
+  static constexpr uint32_t kBlocked = uint32_t(VoxelState::kBlocked);
+  static constexpr uint32_t kStateMask = 3;
 
-  bool on_border(int64_t idx) const {
+  struct Cell {
+    float eta;
+    uint32_t tag;  // state | label << 2
+  };
+  static uint32_t state(const Cell& c) { return c.tag & kStateMask; }
+  static int label(const Cell& c) { return int(c.tag >> 2); }
+
+  // Where a voxel lies relative to the volume border.
+  enum class Place { kBorder, kNearBorder, kDeep };
+  Place place(int64_t idx) const {
     const auto& d = v_.dims;
-    const int64_t i = idx % d[0], j = (idx / d[0]) % d[1], k = idx / (d[0] * d[1]);
-    return i == 0 || j == 0 || k == 0 || i == d[0] - 1 || j == d[1] - 1 || k == d[2] - 1;
+    const uint64_t row = div_i_(uint64_t(idx));
+    const int64_t i = idx - int64_t(row) * d[0];
+    const uint64_t slab = div_j_(row);
+    const int64_t j = int64_t(row - slab * uint64_t(d[1])), k = int64_t(slab);
+    auto margin = [](int64_t c, int64_t n) { return std::min(c, n - 1 - c); };
+    const int64_t m = std::min({margin(i, d[0]), margin(j, d[1]), margin(k, d[2])});
+    return m == 0 ? Place::kBorder : m == 1 ? Place::kNearBorder : Place::kDeep;
   }
-
-  double f(int64_t idx) const { return v_.data[idx]; }
 
   // cost(x,y) of paper §2.1 for the step from x to y = x + offset n, clamped, times the length.
-  double step_cost(int64_t y, int n) const {
-    const auto& d = v_.dims;
-    const int64_t i = y % d[0], j = (y / d[0]) % d[1], k = y / (d[0] * d[1]);
-    const std::array<int64_t, 3> c{i, j, k};
-    const std::array<int64_t, 3> stride{1, d[0], d[0] * d[1]};
+  // `deep`: y lies off the volume border, so all six central differences exist.
+  double step_cost(int64_t y, int n, bool deep) const {
+    const float* f = f_ + y;
     double dot = 0;
-    for (int a = 0; a < 3; ++a) {
-      const int64_t lo = c[a] > 0 ? y - stride[a] : y;
-      const int64_t hi = c[a] < d[a] - 1 ? y + stride[a] : y;
-      const double h = double((c[a] < d[a] - 1) + (c[a] > 0)) * v_.spacing[a];
-      const double gradient = h > 0 ? (f(hi) - f(lo)) / h * mean_spacing_ : 0.0;
-      dot += gradient * unit_[n][a];
+    if (deep) {
+      for (int a = 0; a < 3; ++a)
+        dot += (double(f[stride_[a]]) - double(f[-stride_[a]])) * weight_[n][a];
+    } else {
+      dot = border_gradient_dot(y, n);
     }
-    const double one_minus = 1.0 - f(y);
+    const double one_minus = 1.0 - double(f[0]);
     return std::max(one_minus * one_minus + dot, o_.cost_min) * length_[n];
   }
+
+  // ∇f(y) · unit_n where y may lie on the border: one-sided (or no) differences there.
+  double border_gradient_dot(int64_t y, int n) const {
+    const auto& d = v_.dims;
+    const std::array<int64_t, 3> c{y % d[0], (y / d[0]) % d[1], y / (d[0] * d[1])};
+    double dot = 0;
+    for (int a = 0; a < 3; ++a) {
+      const int64_t lo = c[a] > 0 ? y - stride_[a] : y;
+      const int64_t hi = c[a] < d[a] - 1 ? y + stride_[a] : y;
+      const double h = double((c[a] < d[a] - 1) + (c[a] > 0)) * v_.spacing[a];
+      const double gradient = h > 0 ? (double(f_[hi]) - double(f_[lo])) / h * mean_spacing_ : 0.0;
+      dot += gradient * unit_[n][a];
+    }
+    return dot;
+  }
+
+  // The voxel conquered next is a cache miss (the front is wider than the caches): ask for its
+  // cell while this one is processed. Its neighbours' cells are fetched in parallel anyway.
+  void prefetch(int64_t idx) const { __builtin_prefetch(cells_.data() + idx); }
 
   uint16_t conquered_mask(int64_t idx) const {
     uint16_t mask = 0;
     for (int n = 0; n < kLink; ++n)
-      if (state_[idx + step_[n]] == kConquered) mask |= uint16_t(1u << n);
+      mask |= uint16_t(uint16_t(state(cells_[idx + step_[n]]) == kConquered) << n);
     return mask;
   }
 
@@ -230,14 +339,14 @@ class Marcher {
     }
     if (tables_.outside_components[mask] != 1) return 0;
     const int pieces = tables_.inside_components[mask];
-    if (pieces == 1) return label_[idx + step_[std::countr_zero(mask)]];
+    if (pieces == 1) return label(cells_[idx + step_[std::countr_zero(mask)]]);
     // Several local pieces: allowed only if each belongs to a different front (seed component).
     std::array<int, kLink> root_of_piece;
     root_of_piece.fill(-1);
     const auto& comp = tables_.component[mask];
     for (int n = 0; n < kLink; ++n) {
       if (!(mask & (1u << n))) continue;
-      const int root = uf_.find(label_[idx + step_[n]]);
+      const int root = uf_.find(label(cells_[idx + step_[n]]));
       if (root_of_piece[comp[n]] == -1) root_of_piece[comp[n]] = root;
     }
     for (int a = 0; a < pieces; ++a)
@@ -251,27 +360,31 @@ class Marcher {
     return uf_.find(root_of_piece[0]);
   }
 
-  void conquer(int64_t idx, int label) {
-    const float eta = eta_[idx];
-    state_[idx] = kConquered;
-    label_[idx] = label;
+  void conquer(int64_t idx, int label, bool deep) {
+    Cell& x = cells_[idx];
+    x.tag = uint32_t(label) << 2 | kConquered;
+    const float eta = x.eta;
     sequence_.push_back(idx);
-    bright_count_ += f(idx) >= o_.iso_intensity;
+    bright_count_ += f_[idx] >= o_.iso_intensity;
     for (int n = 0; n < kLink; ++n) {
       const int64_t y = idx + step_[n];
-      const uint8_t s = state_[y];
+      Cell& c = cells_[y];
+      const uint32_t s = state(c);
       if (s == kConquered) continue;
-      const float candidate = static_cast<float>(eta + step_cost(y, n));
-      if (s == kFree || candidate < eta_[y]) {
-        eta_[y] = candidate;
-        state_[y] = kFront;
+      const float candidate = static_cast<float>(eta + step_cost(y, n, deep));
+      if (s == kFree) {
+        touched_.push_back(y);
+        c = {candidate, kFront};
+        heap_.push(make_key(float_bits(candidate), y));
+      } else if (candidate < c.eta) {
+        c = {candidate, kFront};
         heap_.push(make_key(float_bits(candidate), y));
       } else if (s == kBlocked) {
         // Retry now: the neighbourhood changed. The key must not precede the last pop.
-        state_[y] = kFront;
-        const uint32_t now = uint32_t(heap_.last() >> kIndexBits);
-        uint64_t key = make_key(std::max(now, float_bits(eta_[y])), y);
-        if (key < heap_.last()) key = make_key(now + 1, y);
+        c.tag = kFront;
+        const uint32_t now = uint32_t(heap_.current() >> kIndexBits);
+        uint64_t key = make_key(std::max(now, float_bits(c.eta)), y);
+        if (key < heap_.current()) key = make_key(now + 1, y);
         heap_.push(key);
       }
     }
@@ -296,15 +409,17 @@ class Marcher {
                      : std::min(1.0, double(sequence_.size()) / std::max<double>(1, cap));
         ctx_.progress(fraction, "fast marching");
       }
-      if (state_[idx] == kConquered) continue;  // stale entry
+      if (!heap_.empty()) prefetch(int64_t(heap_.peek() & kIndexMask));
+      if (state(cells_[idx]) == kConquered) continue;  // stale entry
       if (o_.level && front > *o_.level) break;
-      if (on_border(idx)) continue;  // the object never touches the volume border
+      const Place where = place(idx);
+      if (where == Place::kBorder) continue;  // the object never touches the volume border
       const int label = admit(idx);
       if (label == 0) {
-        state_[idx] = kBlocked;
+        cells_[idx].tag = kBlocked;
         continue;
       }
-      conquer(idx, label);
+      conquer(idx, label, where == Place::kDeep);
       if (o_.level) continue;
       // Growth curve (see levelset.h): score = dark conquered − bright conquered.
       const auto count = static_cast<int64_t>(sequence_.size());
@@ -339,7 +454,7 @@ class Marcher {
     std::vector<int64_t> size_by_root(size_t(uf_.size()), 0);
     std::vector<int> roots;
     for (size_t s = 0; s < keep_; ++s) {
-      const int root = kept.find(label_[sequence_[s]]);
+      const int root = kept.find(label(cells_[sequence_[s]]));
       if (size_by_root[root]++ == 0) roots.push_back(root);
     }
     int main_root = roots.front();
@@ -350,20 +465,21 @@ class Marcher {
       spdlog::warn("levelset: {} separate fronts; keeping the largest ({} voxels)", roots.size(),
                    size_by_root[main_root]);
     const size_t count = static_cast<size_t>(v_.voxel_count());
-    r.inside.assign(count, 0);
+    r.inside = filled_vector<uint8_t>(count, 0);
     for (size_t s = 0; s < keep_; ++s)
-      if (kept.find(label_[sequence_[s]]) == main_root) {
+      if (kept.find(label(cells_[sequence_[s]])) == main_root) {
         r.inside[sequence_[s]] = 1;
         ++r.conquered;
       }
-    r.arrival.assign(count, kInf);
-    for (size_t idx = 0; idx < count; ++idx) {
-      if (state_[idx] == kFree) continue;
-      r.arrival[idx] = eta_[idx];
-      if (r.inside[idx] || !(eta_[idx] <= r.level)) continue;
+    // Only the voxels the front reached carry an arrival time, blocked voxels among them.
+    r.arrival = filled_vector<float>(count, kInf);
+    for (const int64_t idx : touched_) {
+      const float eta = cells_[idx].eta;
+      r.arrival[idx] = eta;
+      if (r.inside[idx] || !(eta <= r.level)) continue;
       int64_t edges = 0;
       for (int n = 0; n < kLink; ++n) {
-        const int64_t y = int64_t(idx) + step_[n];
+        const int64_t y = idx + step_[n];
         if (y >= 0 && y < int64_t(count) && r.inside[y]) ++edges;
       }
       if (edges > 0) {
@@ -375,19 +491,22 @@ class Marcher {
   }
 
   const Volume& v_;
+  const float* f_;
   const Options& o_;
   const StageContext& ctx_;
   const LinkTables& tables_;
+  std::array<int64_t, 3> stride_{};
+  Divider div_i_, div_j_;
   std::array<int64_t, kLink> step_{};
   std::array<double, kLink> length_{};
   std::array<Eigen::Vector3d, kLink> unit_{};
+  std::array<std::array<double, 3>, kLink> weight_{};
   double mean_spacing_ = 1;
-  ZeroedArray<float> eta_;
-  ZeroedArray<uint8_t> state_;
-  ZeroedArray<int32_t> label_;
+  ZeroedArray<Cell> cells_;
   std::vector<int64_t> sequence_;  // conquered voxels in conquest order
+  std::vector<int64_t> touched_;   // every voxel that left the free state, once
   std::vector<int64_t> is_seed_;
-  RadixHeap heap_;
+  MonotoneQueue heap_;
   UnionFind uf_;
   struct Merge {
     size_t position;  // conquest count when the fronts merged
@@ -457,7 +576,8 @@ Eigen::Vector3i automatic_seed(const Volume& v, const Options& options,
     context.cancel.throw_if_cancelled(kStage);
     for (int64_t j = 1; j < d[1] - 1; ++j)
       for (int64_t start = v.index(1, j, k), end = v.index(d[0] - 1, j, k); start < end; ++start) {
-        if (visited[start] || v.data[start] < options.iso_intensity) continue;
+        // Intensity first: `visited` is then touched only where the volume is bright.
+        if (v.data[start] < options.iso_intensity || visited[start]) continue;
         int64_t size = 0, seed = -1;
         double seed_sum = -1;
         visited[start] = 1;
@@ -493,6 +613,18 @@ Eigen::Vector3i automatic_seed(const Volume& v, const Options& options,
                                "normalised intensity " + std::to_string(options.iso_intensity));
   return Eigen::Vector3i(int(best_seed % d[0]), int((best_seed / d[0]) % d[1]),
                          int(best_seed / (d[0] * d[1])));
+}
+
+std::vector<float> clipped_arrival(const Result& result, double clip) {
+  const size_t count = result.arrival.size();
+  std::vector<float> clipped;
+  clipped.reserve(count);
+  advise_huge_pages(clipped.data(), count * sizeof(float));
+  clipped.assign(result.arrival.begin(), result.arrival.end());
+  const float c = static_cast<float>(clip);
+  std::transform(clipped.begin(), clipped.end(), clipped.begin(),
+                 [c](float eta) { return std::min(eta, c); });
+  return clipped;
 }
 
 Result run(const Volume& normalized, const std::vector<Eigen::Vector3i>& seeds,

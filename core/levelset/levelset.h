@@ -83,4 +83,9 @@ Eigen::Vector3i automatic_seed(const Volume& normalized, const Options& options 
 Result run(const Volume& normalized, const std::vector<Eigen::Vector3i>& seeds,
            const Options& options = {}, const StageContext& context = {});
 
+// η clipped to `clip` (unreached voxels too): the stage artifact, enough to re-contour any level
+// <= clip. Volume-sized; allocated on transparent huge pages where the system offers them (a
+// volume-sized array faulted in 4 KiB pages costs more than the march on a virtual machine).
+std::vector<float> clipped_arrival(const Result& result, double clip);
+
 }  // namespace angiomesh::levelset

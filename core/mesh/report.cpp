@@ -1,5 +1,6 @@
 // The mesh report on a raw polygon soup: topology from sorted edge records and per-vertex fans,
-// quality per face, and the CGAL parts (self-intersections, distances) from report_cgal.cpp.
+// quality per face, and the CGAL parts (self-intersections, distances) from report_cgal.cpp, the
+// independent parts run side by side.
 #include "angiomesh/mesh/report.h"
 
 #include "angiomesh/mesh/io_internal.h"
@@ -7,6 +8,8 @@
 #include "angiomesh/util/error.h"
 
 #include <spdlog/spdlog.h>
+#include <tbb/parallel_invoke.h>
+#include <tbb/parallel_sort.h>
 #include <Eigen/Geometry>
 #include <nlohmann/json.hpp>
 
@@ -16,6 +19,7 @@
 #include <numbers>
 #include <numeric>
 #include <sstream>
+#include <tuple>
 
 namespace angiomesh::mesh {
 namespace {
@@ -78,8 +82,9 @@ class Topology {
         if (a != b) uses.push_back({edge_key(a, b), static_cast<int32_t>(fi), a < b});
       }
     }
-    std::sort(uses.begin(), uses.end(), [](const EdgeUse& x, const EdgeUse& y) {
-      return x.key < y.key || (x.key == y.key && x.face < y.face);
+    // A total order (a face may use an edge twice), so the parallel sort is deterministic.
+    tbb::parallel_sort(uses.begin(), uses.end(), [](const EdgeUse& x, const EdgeUse& y) {
+      return std::tie(x.key, x.face, x.forward) < std::tie(y.key, y.face, y.forward);
     });
     for (size_t i = 0; i < uses.size();) {
       size_t j = i;
@@ -299,30 +304,44 @@ std::string fixed(double v, int digits = 3) {
 
 Report report(const PolygonSoup& soup, const PolygonSoup* reference, const ReportOptions& options) {
   detail::validate(soup, "mesh report input");
-  const auto t0 = std::chrono::steady_clock::now();
+  if (reference != nullptr) detail::validate(*reference, "mesh report reference");
   Report r;
   r.vertices = static_cast<int64_t>(soup.points.size());
   r.faces = static_cast<int64_t>(soup.faces.size());
-  std::vector<char> degenerate;
-  measure_faces(soup, r, degenerate);
-  Topology topology(soup);
-  topology.run(r);
-  const auto t1 = std::chrono::steady_clock::now();
-  if (options.self_intersections) {
-    r.self_intersections = detail::count_self_intersections(soup, degenerate);
-    r.self_intersections_checked = true;
-  }
-  const auto t2 = std::chrono::steady_clock::now();
-  if (reference != nullptr) {
-    detail::validate(*reference, "mesh report reference");
-    r.distance = distance(soup, *reference);
-  }
-  const auto t3 = std::chrono::steady_clock::now();
+  // Three independent parts run side by side (each fills its own fields of r): the face measures
+  // then the self-intersections (which skip the degenerate faces), the topology, the distances.
+  using Clock = std::chrono::steady_clock;
   using ms = std::chrono::duration<double, std::milli>;
+  double quality_ms = 0, intersections_ms = 0, topology_ms = 0, distance_ms = 0;
+  tbb::parallel_invoke(
+      [&] {
+        const auto t0 = Clock::now();
+        std::vector<char> degenerate;
+        measure_faces(soup, r, degenerate);
+        const auto t1 = Clock::now();
+        if (options.self_intersections) {
+          r.self_intersections = detail::count_self_intersections(soup, degenerate);
+          r.self_intersections_checked = true;
+        }
+        quality_ms = ms(t1 - t0).count();
+        intersections_ms = ms(Clock::now() - t1).count();
+      },
+      [&] {
+        const auto t0 = Clock::now();
+        Topology topology(soup);
+        topology.run(r);
+        topology_ms = ms(Clock::now() - t0).count();
+      },
+      [&] {
+        if (reference == nullptr) return;
+        const auto t0 = Clock::now();
+        r.distance = distance(soup, *reference);
+        distance_ms = ms(Clock::now() - t0).count();
+      });
   spdlog::debug(
-      "mesh report: {} faces, topology+quality {:.0f} ms, self-intersections {:.0f} ms, "
-      "distance {:.0f} ms",
-      r.faces, ms(t1 - t0).count(), ms(t2 - t1).count(), ms(t3 - t2).count());
+      "mesh report: {} faces, quality {:.0f} ms, topology {:.0f} ms, self-intersections {:.0f} ms, "
+      "distance {:.0f} ms (side by side)",
+      r.faces, quality_ms, topology_ms, intersections_ms, distance_ms);
   return r;
 }
 

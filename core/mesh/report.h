@@ -68,10 +68,13 @@ struct ReportOptions {
 };
 
 // Throws InvalidInput when a face index is out of range, a face has < 3 vertices or a point is not
-// finite (the readers never return such soups). About 1 s per 200k triangles on one core.
+// finite (the readers never return such soups). The face measures, the topology, the
+// self-intersections and the distances run side by side (TBB); about 2 CPU s for 240k faces with
+// a 270k-face reference, most of it in distance().
 Report report(const PolygonSoup& soup, const PolygonSoup* reference = nullptr,
               const ReportOptions& options = {});
-// Distances between two surfaces through an AABB tree of the other's (fan-triangulated) faces.
+// Distances between two surfaces through a bounding-volume hierarchy of the other's
+// (fan-triangulated) faces, each search starting from the previous sample's nearest triangle.
 // Each surface is sampled at its vertices and at the centroids of a uniform k×k subdivision of
 // each triangle, k chosen so sub-triangles are no larger than 1.5 × the other surface's mean edge
 // length (coarse meshes are measured over their faces, not only at their vertices; at most ~4M

@@ -10,6 +10,13 @@ namespace angiomesh::mesh::detail {
 // Pairs of faces whose (fan-triangulated) interiors intersect, with exact predicates. Faces marked
 // in skip (degenerate ones) are left out. Faces sharing vertices count only when they overlap
 // beyond what they share.
+// Candidate pairs come from a bounding-volume hierarchy over the triangles' boxes (a parallel dual
+// traversal), then a floating-point filter with a proven error bound, then CGAL's exact predicates
+// (Epick) where the filter cannot decide. Deterministic: the face pairs are sorted and counted.
 int64_t count_self_intersections(const PolygonSoup& soup, const std::vector<char>& skip);
+
+// The same count by testing all pairs of triangles (O(F²), no filtering): the reference that
+// count_self_intersections is tested against.
+int64_t count_self_intersections_all_pairs(const PolygonSoup& soup, const std::vector<char>& skip);
 
 }  // namespace angiomesh::mesh::detail

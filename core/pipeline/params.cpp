@@ -75,7 +75,7 @@ const std::map<std::string, Spec>& specs() {
           p.smoothing_iterations = static_cast<int>(parse_int(k, v, 0, 100));
         }}},
       {"prune_factor",
-       {"2, [0, 20]: skeleton branches shorter than factor x radius are pruned",
+       {"1, [0, 20]: skeleton branches shorter than factor x radius are pruned",
         [](Params& p, const std::string& k, const std::string& v) {
           p.prune_factor = parse_double(k, v, 0, 20);
         }}},

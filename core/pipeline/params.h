@@ -25,7 +25,7 @@ struct Params {
   double cost_min = 1e-3;                  // lower clamp of the fast-marching cost, > 0
   std::optional<double> target_edge_length;  // mm; nullopt = auto from the voxel spacing
   int smoothing_iterations = 3;            // conditioning smoothing passes, 0..100
-  double prune_factor = 2.0;               // skeleton branches shorter than factor*radius are pruned
+  double prune_factor = 1.0;               // skeleton branches shorter than factor*radius are pruned
   double junction_radius_factor = 1.5;     // Algorithm 1 growth radius factor, 0.5..5
   JunctionMesher junction_mesher = JunctionMesher::kTriangles;
   JunctionFallback junction_fallback = JunctionFallback::kFail;

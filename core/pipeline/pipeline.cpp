@@ -3,7 +3,9 @@
 #include "angiomesh/assembly/assembly.h"
 #include "angiomesh/conditioning/conditioning.h"
 #include "angiomesh/isosurface/isosurface.h"
+#include "angiomesh/junctions/junction_mesher.h"
 #include "angiomesh/levelset/levelset.h"
+#include "angiomesh/mesh/conform.h"
 #include "angiomesh/mesh/io.h"
 #include "angiomesh/mesh/report.h"
 #include "angiomesh/segmentation/segmentation.h"
@@ -14,9 +16,16 @@
 
 #include <spdlog/spdlog.h>
 #include <sys/resource.h>
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+#include <tbb/task_arena.h>
 #include <time.h>
 #include <algorithm>
 #include <chrono>
+#include <array>
+#include <exception>
+#include <mutex>
+#include <numeric>
 #include <optional>
 
 namespace angiomesh::pipeline {
@@ -36,6 +45,13 @@ int64_t peak_rss_bytes() {
 
 nlohmann::json vec3(const Eigen::Vector3d& v) { return {v.x(), v.y(), v.z()}; }
 
+// The samples of one interface, in the order of its segmentation::Interface::loop, and their ids
+// in the assembly's point list.
+struct InterfaceSamples {
+  std::vector<Eigen::Vector3d> points;
+  std::vector<int32_t> ids;
+};
+
 // Everything the stages hand to each other within one run.
 struct State {
   State(const Input& i, const Params& p) : input(i), params(p) {}
@@ -52,6 +68,17 @@ struct State {
   skeleton::Skeleton skeleton;
   segmentation::Result segmentation;
   std::vector<assembly::Piece> pieces;       // stages 7-8: the meshed segments
+  // Stage 7 (MIQ): per interface, the boundary vertices of the junction mesh on it, which the tube
+  // on its other side takes as its samples (empty: the interface keeps the cut's polygon).
+  std::vector<InterfaceSamples> interface_samples;
+  // Points the pieces share beyond the segmented mesh's vertices: the interface samples. Piece
+  // ids index the segmented mesh's vertices first, then these (sample_base = its vertex count).
+  std::vector<Eigen::Vector3d> sample_points;
+  std::vector<int32_t> interface_patch;  // per interface: the miq_patches entry meshed beside it
+  struct MiqPatch {
+    std::vector<int32_t> segments, interfaces;
+  };
+  std::vector<MiqPatch> miq_patches;     // stage 7's patches meshed by MIQ
   std::optional<mesh::Report> final_report;  // stage 9's check, reused for the run's report
   nlohmann::json input_json;
 };
@@ -261,33 +288,12 @@ assembly::Piece triangles_piece(const segmentation::Result& seg, int32_t segment
   return piece;
 }
 
-// Stage 7. junction_mesher=triangles keeps each junction's and endpoint's conditioned triangles;
-// every vertex stays the segmented mesh's own, so the tubes meet them at the interface vertices.
-nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifact) {
-  if (s.params.junction_mesher != JunctionMesher::kTriangles)
-    throw InvalidInput("junctions", "junction_mesher=miq is not available in this build; use "
-                                    "junction_mesher=triangles");
-  const auto& seg = s.segmentation;
-  int64_t junctions = 0, faces = 0;
-  for (size_t i = 0; i < seg.segments.size(); ++i) {
-    ctx.cancel.throw_if_cancelled("junctions");
-    if (seg.segments[i].kind == segmentation::Kind::kTube) continue;
-    assembly::Piece piece = triangles_piece(seg, int32_t(i));
-    faces += int64_t(piece.mesh.n_faces());
-    ++junctions;
-    s.pieces.push_back(std::move(piece));
-  }
-  artifact.kind = Artifact::Kind::kMesh;
-  artifact.mesh = pieces_soup(s.pieces, false);
-  return {{"mesher", "triangles"}, {"junctions", junctions}, {"faces", faces}};
-}
-
 // The boundary loop of `mesh` through vertex `start`, in the direction of its boundary halfedges.
-std::vector<int32_t> boundary_loop(const TriMesh& mesh, int32_t start) {
+std::vector<int32_t> boundary_loop(const TriMesh& mesh, int32_t start, const char* stage) {
   OpenMesh::HalfedgeHandle h;
   for (auto out : mesh.voh_range(OpenMesh::VertexHandle(start)))
     if (mesh.is_boundary(out)) h = out;
-  if (!h.is_valid()) throw InternalError("tubes", "an interface vertex is not on the tube's boundary");
+  if (!h.is_valid()) throw InternalError(stage, "an interface vertex is not on the piece's boundary");
   std::vector<int32_t> loop;
   for (auto g = h;; g = mesh.next_halfedge_handle(g)) {
     loop.push_back(mesh.from_vertex_handle(g).idx());
@@ -297,12 +303,287 @@ std::vector<int32_t> boundary_loop(const TriMesh& mesh, int32_t start) {
   return loop;
 }
 
-// Stage 8. Each tube segment with its two interface loops; the samples are the loops' vertices
-// (the junctions are triangles, so the interfaces keep the cut's vertices).
-nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) {
+// Per vertex of the segmented mesh, its index in a piece extracted with map `to_result` (-1: not
+// in the piece).
+std::vector<int32_t> invert_map(const std::vector<int32_t>& to_result, size_t result_vertices) {
+  std::vector<int32_t> local(result_vertices, -1);
+  for (size_t v = 0; v < to_result.size(); ++v) local[size_t(to_result[v])] = int32_t(v);
+  return local;
+}
+
+// Whether a piece's boundary loop (piece vertex ids, `local` mapping segmented-mesh vertices to
+// them) runs in the direction of the interface's loop.
+bool same_direction(const std::vector<int32_t>& piece_loop, const std::vector<int32_t>& loop,
+                    const std::vector<int32_t>& local) {
+  return piece_loop.size() > 1 && loop.size() > 1 && piece_loop[1] == local[size_t(loop[1])];
+}
+
+// Stage 7, junction_mesher=triangles, or one junction patch under junction_fallback=triangles:
+// each segment keeps its conditioned triangles, every vertex the segmented mesh's own.
+void keep_triangles(State& s, const std::vector<int32_t>& segments, int64_t& faces) {
+  for (int32_t segment : segments) {
+    assembly::Piece piece = triangles_piece(s.segmentation, segment);
+    faces += int64_t(piece.mesh.n_faces());
+    s.pieces.push_back(std::move(piece));
+  }
+}
+
+// One patch for the junction mesher: junction and endpoint segments joined across the interfaces
+// between them (a cut between two junction segments — a chain too short or too branched for a
+// tube — bounds no tube, so the two are meshed as one), bounded by the interfaces to tubes.
+struct JunctionPatch {
+  std::vector<int32_t> segments;    // sorted; the first names the piece
+  std::vector<int32_t> interfaces;  // the boundary: interfaces to tube segments
+  TriMesh mesh;
+  std::vector<int32_t> to_result;   // per patch vertex, its segmented-mesh vertex
+  std::vector<std::vector<int32_t>> loops;  // per interface: patch vertices, boundary direction
+  std::vector<char> along;          // per interface: loops[i] runs along Interface::loop
+};
+
+std::vector<JunctionPatch> junction_patches(const segmentation::Result& seg) {
+  const auto n = seg.segments.size();
+  auto is_tube = [&](int32_t i) { return seg.segments[size_t(i)].kind == segmentation::Kind::kTube; };
+  std::vector<int32_t> root(n);
+  std::iota(root.begin(), root.end(), 0);
+  auto find = [&](int32_t i) {
+    while (root[size_t(i)] != i) i = root[size_t(i)] = root[size_t(root[size_t(i)])];
+    return i;
+  };
+  for (const auto& in : seg.interfaces)
+    if (!is_tube(in.junction_segment) && !is_tube(in.tube_segment)) {
+      const int32_t a = find(in.junction_segment), b = find(in.tube_segment);
+      root[size_t(std::max(a, b))] = std::min(a, b);
+    }
+  std::vector<JunctionPatch> patches;
+  std::vector<int32_t> patch_of(n, -1);
+  for (size_t i = 0; i < n; ++i) {
+    if (is_tube(int32_t(i))) continue;
+    const int32_t r = find(int32_t(i));
+    if (patch_of[size_t(r)] < 0) {
+      patch_of[size_t(r)] = int32_t(patches.size());
+      patches.emplace_back();
+    }
+    patches[size_t(patch_of[size_t(r)])].segments.push_back(int32_t(i));
+  }
+  for (size_t k = 0; k < seg.interfaces.size(); ++k) {
+    const auto& in = seg.interfaces[k];
+    const bool a = is_tube(in.junction_segment), b = is_tube(in.tube_segment);
+    if (a == b) continue;  // inside a patch, or between two tubes (never made by the cutter)
+    const int32_t side = a ? in.tube_segment : in.junction_segment;
+    patches[size_t(patch_of[size_t(find(side))])].interfaces.push_back(int32_t(k));
+  }
+  for (auto& patch : patches) {
+    patch.mesh = segmentation::extract(seg, patch.segments, &patch.to_result);
+    const auto local = invert_map(patch.to_result, seg.mesh.n_vertices());
+    for (int32_t k : patch.interfaces) {
+      const auto& loop = seg.interfaces[size_t(k)].loop;
+      if (local[size_t(loop[0])] < 0)
+        throw InternalError("junctions", "junction segment " + std::to_string(patch.segments[0]) +
+                                             " does not hold its interface's vertices");
+      patch.loops.push_back(boundary_loop(patch.mesh, local[size_t(loop[0])], "junctions"));
+      patch.along.push_back(same_direction(patch.loops.back(), loop, local));
+    }
+  }
+  return patches;
+}
+
+// Stage 7. junction_mesher=miq: every junction patch by Mixed-Integer Quadrangulation
+// (core/junctions), in parallel; its boundary vertices become the samples of the tubes beside it.
+// A patch the mesher cannot quadrangulate validly fails the job, naming it and why, unless
+// junction_fallback=triangles keeps that patch's triangles (and its interfaces' polygons).
+// junction_mesher=triangles keeps every junction's and endpoint's conditioned triangles.
+nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifact) {
+  const auto& seg = s.segmentation;
+  s.interface_samples.assign(seg.interfaces.size(), {});
+  s.interface_patch.assign(seg.interfaces.size(), -1);
+  s.sample_points.clear();
+  int64_t faces = 0;
+  artifact.kind = Artifact::Kind::kMesh;
+  if (s.params.junction_mesher == JunctionMesher::kTriangles) {
+    int64_t junctions = 0;
+    for (size_t i = 0; i < seg.segments.size(); ++i) {
+      ctx.cancel.throw_if_cancelled("junctions");
+      if (seg.segments[i].kind == segmentation::Kind::kTube) continue;
+      keep_triangles(s, {int32_t(i)}, faces);
+      ++junctions;
+    }
+    artifact.mesh = pieces_soup(s.pieces, false);
+    return {{"mesher", "triangles"}, {"junctions", junctions}, {"faces", faces}};
+  }
+
+  const auto patches = junction_patches(seg);
+  junctions::JunctionOptions options;
+  options.target_edge_length = s.target_edge_length;
+  std::vector<junctions::JunctionMesh> meshed(patches.size());
+  std::vector<std::exception_ptr> errors(patches.size());
+  std::mutex progress_mutex;
+  size_t done = 0;
+  auto body = [&](const tbb::blocked_range<size_t>& range) {
+    for (size_t i = range.begin(); i != range.end(); ++i) {
+      if (ctx.cancel.cancelled()) return;
+      try {
+        meshed[i] = junctions::mesh_junction(patches[i].mesh, patches[i].loops, options);
+      } catch (...) {
+        errors[i] = std::current_exception();
+      }
+      std::lock_guard lock(progress_mutex);
+      ctx.progress(double(++done) / double(patches.size()), "junctions");
+    }
+  };
+  const tbb::blocked_range<size_t> all(0, patches.size(), 1);
+  if (ctx.threads > 0) {
+    tbb::task_arena arena(ctx.threads);
+    arena.execute([&] { tbb::parallel_for(all, body); });
+  } else {
+    tbb::parallel_for(all, body);
+  }
+  ctx.cancel.throw_if_cancelled("junctions");
+
+  const int32_t base = int32_t(seg.mesh.n_vertices());
+  int64_t quads = 0, singularities = 0, merged = 0;
+  double seconds = 0, hausdorff = 0;
+  nlohmann::json kept = nlohmann::json::array();
+  for (size_t i = 0; i < patches.size(); ++i) {
+    const auto& patch = patches[i];
+    std::string name = patch.segments.size() > 1 ? "junction segments " : "junction segment ";
+    for (size_t g = 0; g < patch.segments.size(); ++g)
+      name.append(g ? "+" : "").append(std::to_string(patch.segments[g]));
+    std::string failure;
+    if (errors[i]) {
+      try {
+        std::rethrow_exception(errors[i]);
+      } catch (const Error& e) {
+        failure = e.message();
+      } catch (const std::exception& e) {
+        failure = e.what();
+      }
+    } else {
+      failure = meshed[i].failure;
+    }
+    if (patch.segments.size() > 1) merged += int64_t(patch.segments.size()) - 1;
+    if (!failure.empty()) {
+      if (s.params.junction_fallback != JunctionFallback::kTriangles)
+        throw InternalError("junctions", name + ": " + failure +
+                                             " (--set junction_fallback=triangles keeps such a "
+                                             "junction's triangles)");
+      spdlog::warn("junctions: {}: {}; kept as triangles", name, failure);
+      kept.push_back({{"segments", patch.segments}, {"reason", failure}});
+      keep_triangles(s, patch.segments, faces);
+      continue;
+    }
+    auto& jm = meshed[i];
+    const auto patch_id = int32_t(s.miq_patches.size());
+    s.miq_patches.push_back({patch.segments, patch.interfaces});
+    assembly::Piece piece;
+    piece.segment = patch.segments[0];
+    piece.kind = int32_t(patch.segments.size() == 1 ? seg.segments[size_t(patch.segments[0])].kind
+                                                    : segmentation::Kind::kJunction);
+    piece.shared.assign(jm.mesh.n_vertices(), -1);
+    for (size_t b = 0; b < patch.interfaces.size(); ++b) {
+      auto ids = jm.boundary[b];
+      if (!patch.along[b]) std::reverse(ids.begin(), ids.end());
+      auto& samples = s.interface_samples[size_t(patch.interfaces[b])];
+      s.interface_patch[size_t(patch.interfaces[b])] = patch_id;
+      for (int32_t v : ids) {
+        const auto& p = jm.mesh.point(OpenMesh::VertexHandle(v));
+        samples.points.emplace_back(p[0], p[1], p[2]);
+        samples.ids.push_back(base + int32_t(s.sample_points.size()));
+        piece.shared[size_t(v)] = samples.ids.back();
+        s.sample_points.push_back(samples.points.back());
+      }
+    }
+    faces += int64_t(jm.mesh.n_faces());
+    quads += jm.stats.quads;
+    singularities += jm.stats.singularities;
+    seconds += jm.stats.seconds;
+    hausdorff = std::max(hausdorff, jm.stats.hausdorff);
+    piece.mesh = std::move(jm.mesh);
+    s.pieces.push_back(std::move(piece));
+  }
+  // The slowest patches, for the budget (all junctions of a case in seconds, not minutes).
+  std::vector<size_t> order(patches.size());
+  std::iota(order.begin(), order.end(), size_t{0});
+  std::sort(order.begin(), order.end(), [&](size_t a, size_t b) {
+    return meshed[a].stats.seconds > meshed[b].stats.seconds;
+  });
+  nlohmann::json slowest = nlohmann::json::array();
+  for (size_t i = 0; i < std::min<size_t>(order.size(), 5); ++i) {
+    const auto& patch = patches[order[i]];
+    slowest.push_back({{"segments", patch.segments},
+                       {"interfaces", patch.interfaces.size()},
+                       {"patch_faces", patch.mesh.n_faces()},
+                       {"seconds", meshed[order[i]].stats.seconds},
+                       {"parametrisation_seconds",
+                        meshed[order[i]].stats.parametrisation_seconds}});
+  }
+  artifact.mesh = pieces_soup(s.pieces, false);
+  return {{"mesher", "miq"},
+          {"slowest", slowest},
+          {"junctions", patches.size()},
+          {"segments_merged", merged},
+          {"faces", faces},
+          {"quads", quads},
+          {"singularities", singularities},
+          {"hausdorff", hausdorff},
+          {"mesher_seconds", seconds},
+          {"kept_as_triangles", kept.size()},
+          {"kept_as_triangles_junctions", kept}};
+}
+
+// A tube kept as its conditioned triangles (`tube`: its input to the tube mesher, `map` its vertices
+// in the segmented mesh, `ids` the assembly ids of its samples per side). Where a junction beside
+// it was meshed by MIQ (`conform` per side), that loop is rewritten to the junction's boundary
+// vertices (mesh::conform_boundaries), so the two meet without T-junctions.
+assembly::Piece triangles_tube_piece(const segmentation::Result& seg, int32_t segment,
+                                     const tubes::Tube& tube, const std::vector<int32_t>& map,
+                                     const std::array<std::vector<int32_t>, 2>& ids,
+                                     const std::array<bool, 2>& conform) {
+  if (!conform[0] && !conform[1]) return triangles_piece(seg, segment);
+  std::vector<std::vector<int32_t>> loops;
+  std::vector<std::vector<Eigen::Vector3d>> samples;
+  std::vector<int32_t> sample_ids;
+  for (int side = 0; side < 2; ++side) {
+    if (!conform[size_t(side)]) continue;
+    loops.push_back(side == 0 ? tube.left_loop : tube.right_loop);
+    samples.push_back(side == 0 ? tube.left_samples : tube.right_samples);
+    sample_ids.insert(sample_ids.end(), ids[size_t(side)].begin(), ids[size_t(side)].end());
+  }
+  mesh::ConformResult c;
+  try {
+    c = mesh::conform_boundaries(tube.mesh, loops, samples);
+  } catch (const Error& e) {
+    throw InternalError("tubes", "tube segment " + std::to_string(segment) +
+                                     " has no valid quad mesh, and its triangles cannot be made to "
+                                     "meet the junction beside it: " + e.message());
+  }
+  assembly::Piece piece;
+  piece.segment = segment;
+  piece.kind = int32_t(segmentation::Kind::kTube);
+  piece.shared.assign(c.mesh.n_vertices(), -1);
+  for (size_t v = 0; v < c.new_vertex.size(); ++v)
+    if (c.new_vertex[v] >= 0) piece.shared[size_t(c.new_vertex[v])] = map[v];
+  for (size_t i = 0; i < c.sample_vertex.size(); ++i)
+    piece.shared[size_t(c.sample_vertex[i])] = sample_ids[i];
+  for (auto v : c.mesh.vertices()) piece.mesh.add_vertex(c.mesh.point(v));
+  for (auto f : c.mesh.faces()) {
+    std::vector<OpenMesh::VertexHandle> corners;
+    for (auto v : c.mesh.fv_range(f)) corners.emplace_back(v.idx());
+    piece.mesh.add_face(corners);
+  }
+  return piece;
+}
+
+// Stage 8, one pass: each tube segment with its two interface loops. The samples on an interface
+// are the MIQ junction's boundary vertices there (stage 7), or the loop's own vertices where the
+// junction kept its triangles. A tube that has neither a valid quad mesh nor triangles that can
+// meet its MIQ neighbours adds those neighbours' patches to `demote` (junction_fallback=triangles)
+// and is left out of s.pieces; otherwise that is an InternalError.
+nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<int32_t>& demote) {
   const auto& seg = s.segmentation;
   std::vector<tubes::Tube> inputs;
   std::vector<std::vector<int32_t>> maps;  // per tube: its vertices in the segmented mesh
+  std::vector<std::array<std::vector<int32_t>, 2>> sample_ids;  // per tube and side: assembly ids
+  std::vector<std::array<bool, 2>> conformed;  // per tube and side: samples from an MIQ junction
   std::vector<int32_t> segment_of;
   for (size_t i = 0; i < seg.segments.size(); ++i) {
     const auto& segment = seg.segments[i];
@@ -310,24 +591,41 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
     tubes::Tube tube;
     std::vector<int32_t> map;
     tube.mesh = segmentation::extract(seg, int32_t(i), &map);
-    std::vector<int32_t> local_of(size_t(*std::max_element(map.begin(), map.end())) + 1, -1);
-    for (size_t v = 0; v < map.size(); ++v) local_of[size_t(map[v])] = int32_t(v);
+    const auto local = invert_map(map, seg.mesh.n_vertices());
+    std::array<std::vector<int32_t>, 2> ids;
+    std::array<bool, 2> from_junction{false, false};
     for (int side = 0; side < 2; ++side) {
-      const auto& loop = seg.interfaces[size_t(segment.interfaces[size_t(side)])].loop;
+      const int32_t k = segment.interfaces[size_t(side)];
+      const auto& loop = seg.interfaces[size_t(k)].loop;
       auto& out = side == 0 ? tube.left_loop : tube.right_loop;
-      if (size_t(loop[0]) >= local_of.size() || local_of[size_t(loop[0])] < 0)
+      if (local[size_t(loop[0])] < 0)
         throw InternalError("tubes", "tube segment " + std::to_string(i) +
                                          " does not hold its interface's vertices");
-      out = boundary_loop(tube.mesh, local_of[size_t(loop[0])]);
+      out = boundary_loop(tube.mesh, local[size_t(loop[0])], "tubes");
       auto& samples = side == 0 ? tube.left_samples : tube.right_samples;
-      for (int32_t v : out) {
-        const auto& p = tube.mesh.point(OpenMesh::VertexHandle(v));
-        samples.emplace_back(p[0], p[1], p[2]);
+      const auto& given = s.interface_samples.empty() ? InterfaceSamples{}
+                                                      : s.interface_samples[size_t(k)];
+      if (given.points.empty()) {
+        for (int32_t v : out) {
+          const auto& p = tube.mesh.point(OpenMesh::VertexHandle(v));
+          samples.emplace_back(p[0], p[1], p[2]);
+          ids[size_t(side)].push_back(map[size_t(v)]);
+        }
+      } else {
+        samples = given.points;
+        ids[size_t(side)] = given.ids;
+        from_junction[size_t(side)] = true;
+        if (!same_direction(out, loop, local)) {
+          std::reverse(samples.begin(), samples.end());
+          std::reverse(ids[size_t(side)].begin(), ids[size_t(side)].end());
+        }
       }
     }
     tube.length = segment.length;
     inputs.push_back(std::move(tube));
     maps.push_back(std::move(map));
+    sample_ids.push_back(std::move(ids));
+    conformed.push_back(from_junction);
     segment_of.push_back(int32_t(i));
   }
   tubes::Options o;
@@ -336,7 +634,9 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
   o.rotation_optimisation = s.params.rotation_optimisation;
   auto meshed = tubes::mesh_tubes(inputs, o, ctx);
   int64_t quads = 0, triangles = 0, rings = 0, transitions = 0, kept = 0;
-  double before = 0, after = 0;
+  double before = 0, after = 0;            // quad-weighted sums: the mean over all tube quads
+  double tube_before = 0, tube_after = 0;  // per-tube means summed: the mean over tubes
+  int64_t meshed_tubes = 0;
   nlohmann::json kept_list = nlohmann::json::array();
   for (size_t t = 0; t < meshed.size(); ++t) {
     const auto& in = inputs[t];
@@ -350,34 +650,46 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
       kept_list.push_back({{"segment", segment_of[t]},
                            {"inverted_faces", check.inverted_faces},
                            {"degenerate_faces", check.degenerate_faces}});
-      s.pieces.push_back(triangles_piece(seg, segment_of[t]));
+      try {
+        s.pieces.push_back(triangles_tube_piece(seg, segment_of[t], in, maps[t], sample_ids[t],
+                                                conformed[t]));
+      } catch (const InternalError& e) {
+        if (s.params.junction_fallback != JunctionFallback::kTriangles) throw;
+        spdlog::warn("{}; its MIQ neighbours keep their triangles", e.message());
+        const auto& interfaces = seg.segments[size_t(segment_of[t])].interfaces;
+        for (int side = 0; side < 2; ++side)
+          if (conformed[t][size_t(side)])
+            demote.push_back(s.interface_patch[size_t(interfaces[size_t(side)])]);
+      }
       ++kept;
       continue;
     }
     assembly::Piece piece;
     piece.segment = segment_of[t];
     piece.kind = 0;
-    if (meshed[t].mesh.n_vertices() < in.left_loop.size() + in.right_loop.size())
+    if (meshed[t].mesh.n_vertices() < in.left_samples.size() + in.right_samples.size())
       throw InternalError("tubes", "the mesh of tube segment " + std::to_string(segment_of[t]) +
                                        " lacks its interface samples");
     piece.shared.assign(meshed[t].mesh.n_vertices(), -1);
-    for (size_t i = 0; i < in.left_loop.size(); ++i)
-      piece.shared[i] = maps[t][size_t(in.left_loop[i])];
-    for (size_t j = 0; j < in.right_loop.size(); ++j)
-      piece.shared[in.left_loop.size() + j] = maps[t][size_t(in.right_loop[j])];
+    const size_t n_l = in.left_samples.size();
+    for (size_t i = 0; i < n_l; ++i) piece.shared[i] = sample_ids[t][0][i];
+    for (size_t j = 0; j < in.right_samples.size(); ++j)
+      piece.shared[n_l + j] = sample_ids[t][1][j];
     const auto& st = meshed[t].stats;
     quads += st.quads;
     triangles += st.triangles;
     rings += st.rings;
     transitions += st.transitions;
-    before += st.angle_deviation_before;
-    after += st.angle_deviation_after;
+    before += st.angle_deviation_before * double(st.quads);
+    after += st.angle_deviation_after * double(st.quads);
+    tube_before += st.angle_deviation_before;
+    tube_after += st.angle_deviation_after;
+    ++meshed_tubes;
     piece.mesh = std::move(meshed[t].mesh);
     s.pieces.push_back(std::move(piece));
   }
-  artifact.kind = Artifact::Kind::kMesh;
-  artifact.mesh = pieces_soup(s.pieces, true);
-  const double n = meshed.empty() ? 1.0 : double(meshed.size());
+  const double nq = double(std::max<int64_t>(quads, 1));
+  const double nt = double(std::max<int64_t>(meshed_tubes, 1));
   return {{"tubes", meshed.size()},
           {"kept_as_triangles", kept},
           {"kept_as_triangles_segments", kept_list},
@@ -387,8 +699,45 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
           {"transitions", transitions},
           {"target_edge_length", o.target_edge_length},
           {"anisotropy", o.anisotropy},
-          {"angle_deviation_before", before / n},
-          {"angle_deviation_after", after / n}};
+          {"angle_deviation_before", before / nq},
+          {"angle_deviation_after", after / nq},
+          {"angle_deviation_before_per_tube", tube_before / nt},
+          {"angle_deviation_after_per_tube", tube_after / nt}};
+}
+
+// Stage 8. Tubes meet the MIQ junctions at their boundary vertices. Where a tube can do that
+// neither as quads nor as conformed triangles (junction_fallback=triangles), the junctions beside
+// it go back to their triangles, and the tubes are meshed again with those interfaces' polygons.
+nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) {
+  nlohmann::json demoted = nlohmann::json::array();
+  for (;;) {
+    const size_t junction_pieces = s.pieces.size();  // stage 7's pieces come first
+    std::vector<int32_t> demote;
+    nlohmann::json stats = mesh_tube_pieces(s, ctx, demote);
+    if (demote.empty()) {
+      stats["junctions_kept_as_triangles_for_tubes"] = demoted;
+      artifact.kind = Artifact::Kind::kMesh;
+      artifact.mesh = pieces_soup(s.pieces, true);
+      return stats;
+    }
+    s.pieces.resize(junction_pieces);
+    std::sort(demote.begin(), demote.end());
+    demote.erase(std::unique(demote.begin(), demote.end()), demote.end());
+    for (int32_t p : demote) {
+      const auto& patch = s.miq_patches[size_t(p)];
+      std::erase_if(s.pieces, [&](const assembly::Piece& piece) {
+        return piece.segment == patch.segments[0] &&
+               piece.kind != int32_t(segmentation::Kind::kTube);
+      });
+      int64_t faces = 0;
+      keep_triangles(s, patch.segments, faces);
+      for (int32_t k : patch.interfaces) {
+        s.interface_samples[size_t(k)] = {};
+        s.interface_patch[size_t(k)] = -1;
+      }
+      demoted.push_back(patch.segments);
+    }
+  }
 }
 
 // Stage 9: one mesh, checked, with its quality report against the conditioned surface.
@@ -399,6 +748,7 @@ nlohmann::json run_assembly(State& s, const StageContext& ctx, Artifact& artifac
     const auto& p = s.segmentation.mesh.point(v);
     points.emplace_back(p[0], p[1], p[2]);
   }
+  points.insert(points.end(), s.sample_points.begin(), s.sample_points.end());
   std::sort(s.pieces.begin(), s.pieces.end(),
             [](const auto& a, const auto& b) { return a.segment < b.segment; });
   auto r = assembly::run(points, s.pieces, *s.conditioned_soup, {}, ctx);

@@ -507,11 +507,22 @@ Result run(const TriMesh& mesh, const skeleton::Skeleton& skeleton, const Option
 }
 
 TriMesh extract(const Result& result, int32_t segment, std::vector<int32_t>* to_result_vertex) {
+  return extract(result, std::vector<int32_t>{segment}, to_result_vertex);
+}
+
+TriMesh extract(const Result& result, const std::vector<int32_t>& segments,
+                std::vector<int32_t>* to_result_vertex) {
   const TriMesh& m = result.mesh;
+  std::vector<int32_t> faces;
+  for (int32_t s : segments) {
+    const auto& f = result.segments.at(size_t(s)).faces;
+    faces.insert(faces.end(), f.begin(), f.end());
+  }
+  std::sort(faces.begin(), faces.end());
   TriMesh out;
   std::unordered_map<int32_t, VertexHandle> local;
   if (to_result_vertex) to_result_vertex->clear();
-  for (int32_t fi : result.segments.at(size_t(segment)).faces) {
+  for (int32_t fi : faces) {
     std::vector<VertexHandle> corners;
     for (auto v : m.fv_range(m.face_handle(fi))) {
       auto [it, added] = local.try_emplace(v.idx());
@@ -521,7 +532,9 @@ TriMesh extract(const Result& result, int32_t segment, std::vector<int32_t>* to_
       }
       corners.push_back(it->second);
     }
-    out.add_face(corners);
+    if (!out.add_face(corners).is_valid())
+      throw InternalError(kStage, "face " + std::to_string(fi) +
+                                      " does not fit the extracted segments as a manifold");
   }
   return out;
 }

@@ -136,6 +136,10 @@ Result run(const TriMesh& mesh, const skeleton::Skeleton& skeleton, const Option
 // receives, per vertex of the returned mesh, its index in Result::mesh.
 TriMesh extract(const Result& result, int32_t segment,
                 std::vector<int32_t>* to_result_vertex = nullptr);
+// Several segments as one mesh (faces in index order): interfaces between two of them are inside
+// the result, the others are its boundary. `to_result_vertex` as above.
+TriMesh extract(const Result& result, const std::vector<int32_t>& segments,
+                std::vector<int32_t>* to_result_vertex = nullptr);
 
 // The segmented mesh with per-face integer properties "segment" and "kind" (0 tube, 1 junction,
 // 2 endpoint), the stage's mesh artifact.

@@ -67,7 +67,7 @@ struct Options {
   double quality_speed_tradeoff = 0.1;  // CGAL w_H: larger contracts faster, less regular
   bool medially_centered = true;        // pull towards the Voronoi poles (better centring)
   double medially_centered_speed_tradeoff = 0.2;  // CGAL w_M
-  double prune_factor = 2;              // endpoint branches shorter than this × local radius go
+  double prune_factor = 1;              // endpoint branches shorter than this × local radius go
   double junction_merge_factor = 1;     // junctions closer than this × radius merge
 };
 
