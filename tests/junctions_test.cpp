@@ -21,6 +21,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <array>
 #include <chrono>
 #include <cmath>
@@ -109,6 +110,51 @@ TriMesh hemisphere(int rings) {
         ++ia;
       } else {
         f.push_back({a[ia % a.size()], b[ib], b[(ib + 1) % b.size()]});
+        ++ib;
+      }
+    }
+  }
+  return from_lists(p, f);
+}
+
+// A cone of unit slant height with its apex at the origin, opening downwards, open at the rim:
+// rings of about equal spacing as in hemisphere(). A half-angle of 25–40° concentrates enough
+// curvature at the apex for an index +1/2 singularity there.
+TriMesh cone(int rings, double half_angle) {
+  std::vector<Vector3d> p{{0, 0, 0}};
+  std::vector<std::vector<int32_t>> ring_ids{{0}};
+  std::vector<std::vector<double>> ring_angles{{0}};
+  for (int i = 1; i <= rings; ++i) {
+    const double s = double(i) / rings, r = s * std::sin(half_angle);
+    const int m = std::max(5, int(std::lround(2 * kPi * r * rings)));
+    std::vector<int32_t> ids;
+    std::vector<double> angles;
+    for (int j = 0; j < m; ++j) {
+      const double az = 2 * kPi * (j + 0.5 * (i % 2)) / m;
+      ids.push_back(int32_t(p.size()));
+      angles.push_back(az);
+      p.emplace_back(r * std::cos(az), r * std::sin(az), -s * std::cos(half_angle));
+    }
+    ring_ids.push_back(ids);
+    ring_angles.push_back(angles);
+  }
+  std::vector<std::array<int32_t, 3>> f;  // outward: the apex looks up (+z)
+  for (size_t j = 0; j < ring_ids[1].size(); ++j)
+    f.push_back({0, ring_ids[1][(j + 1) % ring_ids[1].size()], ring_ids[1][j]});
+  for (int i = 1; i < rings; ++i) {
+    const auto &a = ring_ids[size_t(i)], &b = ring_ids[size_t(i + 1)];
+    const auto &aa = ring_angles[size_t(i)], &ba = ring_angles[size_t(i + 1)];
+    size_t ia = 0, ib = 0;
+    while (ia < a.size() || ib < b.size()) {
+      const double next_a = ia < a.size() ? (ia + 1 < a.size() ? aa[ia + 1] : aa[0] + 2 * kPi)
+                                          : 1e9;
+      const double next_b = ib < b.size() ? (ib + 1 < b.size() ? ba[ib + 1] : ba[0] + 2 * kPi)
+                                          : 1e9;
+      if (next_a < next_b) {
+        f.push_back({a[ia], a[(ia + 1) % a.size()], b[ib % b.size()]});
+        ++ia;
+      } else {
+        f.push_back({a[ia % a.size()], b[(ib + 1) % b.size()], b[ib]});
         ++ib;
       }
     }
@@ -679,6 +725,35 @@ TEST(Parametrisation, TreePhantomsJunctionsAndCapsAreIntegerGridMaps) {
                              "away from the interfaces";
 }
 
+// Batched rounding: many quantities per solve, and the number of solves bounded per pass
+// (1 relaxed + ≤ 2 orders × (12 + 3 classes) + 5 stiffened re-solves) whatever the patch size.
+TEST(Parametrisation, RoundsManyQuantitiesPerSolveWithBoundedSolves) {
+  std::vector<NamedPatch> all = built_patches();
+  const auto& patches = tree_patches();
+  for (size_t i = 0; i < patches.junctions.size(); ++i)
+    all.push_back({"junction " + std::to_string(i), patches.junctions[i]});
+  int64_t batched = 0;
+  for (const auto& p : all) {
+    const TriMesh& m = p.mesh;
+    const auto field = junctions::cross_field(m);
+    const auto cut = junctions::cut_graph(m, field);
+    junctions::ParametrisationOptions o;
+    o.target_edge_length = bbox_diagonal(m) / 10;
+    o.stiffening_iterations = 0;
+    const auto one_pass = junctions::parametrise(m, field, cut, o);
+    o.stiffening_iterations = 10;
+    const auto all_passes = junctions::parametrise(m, field, cut, o);
+    std::printf("[ junctions ] %s: %lld rounded in %lld solves (one pass), %lld solves with "
+                "stiffening, %.3f s\n",
+                p.name.c_str(), (long long)one_pass.rounded, (long long)one_pass.solves,
+                (long long)all_passes.solves, all_passes.seconds);
+    EXPECT_LE(one_pass.solves, 1 + 2 * (12 + 3) + 5) << p.name;
+    EXPECT_LE(all_passes.solves, 150 + 1 + 2 * (12 + 3) + 5) << p.name << ": the solve cap";
+    batched += one_pass.solves < one_pass.rounded + 1;
+  }
+  EXPECT_GE(batched, 2) << "some solves round several quantities";
+}
+
 TEST(Parametrisation, RelaxedSolutionSatisfiesTheEqualitiesWithoutIntegers) {
   const TriMesh m = hemisphere(12);
   const auto c = check_parametrisation(m, bbox_diagonal(m) / 8, junctions::Rounding::kNone);
@@ -852,6 +927,53 @@ TEST(JunctionMesher, TreePhantomsJunctionsAndCapsBecomeValidQuadMeshesOrSayWhyNo
     expect_valid_junction_mesh(p.name, p.mesh, c, h, 0.35);
   }
   EXPECT_GE(valid, int64_t(all.size()) - 2) << "at most two phantom patches fail";
+}
+
+// An index +1/2 singularity (the cone's apex) is an integer point in only two quads, with two
+// corners of ≈ 180° that invert once flat in 3D (the most common failure on the paper-scale
+// phantom's small caps); the extraction merges the two quads.
+TEST(JunctionMesher, ConeApexWithAHalfSingularityBecomesValidQuads) {
+  for (const double degrees : {25.0, 30.0, 40.0}) {
+    const TriMesh m = cone(8, degrees * kPi / 180);
+    const std::string name = "cone " + std::to_string(int(degrees)) + "°";
+    const auto field = junctions::cross_field(m);
+    const bool half = std::any_of(field.singularities.begin(), field.singularities.end(),
+                                  [](const auto& s) { return s.quarter_turns == 2; });
+    ASSERT_TRUE(half) << name << ": the apex carries an index 1/2 singularity";
+    const double h = 0.1;
+    const auto c = check_mesh(m, h);
+    print_mesh(name, m, c, h);
+    // The merged quad spans the apex, whose tip it cuts off: the Hausdorff distance is the tip's
+    // height above that quad (≈ h / tan(half-angle) / 3), not the 0.25 h of smooth patches.
+    expect_valid_junction_mesh(name, m, c, h, 1.5);
+    for (auto v : c.result.mesh.vertices()) {
+      if (!c.result.mesh.is_boundary(v)) {
+        EXPECT_GE(c.result.mesh.valence(v), 3u) << name << ": interior vertex " << v.idx();
+      }
+    }
+  }
+}
+
+// Coarse to fine on the built patches: every result is a valid mesh or names its failure; the
+// checks before OpenMesh (faces through a point twice, two-sided faces) keep folds from aborting.
+TEST(JunctionMesher, EdgeLengthSweepGivesValidMeshesOrAFailure) {
+  int64_t valid = 0, total = 0;
+  for (const auto& p : built_patches())
+    for (const double divisions : {4.0, 5.0, 7.0, 9.0, 12.0}) {
+      const double h = bbox_diagonal(p.mesh) / divisions;
+      const auto c = check_mesh(p.mesh, h);
+      const std::string name = p.name + " h = diagonal/" + std::to_string(int(divisions));
+      ++total;
+      if (!c.result.failure.empty()) {
+        std::printf("[ junctions ] %s: %s\n", name.c_str(), c.result.failure.c_str());
+        continue;
+      }
+      ++valid;
+      expect_valid_junction_mesh(name, p.mesh, c, h, 0.6);  // coarse h: ≤ 0.54 h measured
+    }
+  std::printf("[ junctions ] edge length sweep: %lld of %lld valid\n", (long long)valid,
+              (long long)total);
+  EXPECT_GE(2 * valid, total) << "most of the sweep is valid";
 }
 
 TEST(JunctionMesher, IsDeterministicAndThreadSafe) {

@@ -19,7 +19,11 @@ class PipelineOnRealData : public ::testing::TestWithParam<const char*> {};
 
 TEST_P(PipelineOnRealData, EveryStageRunsAndTheMeshKeepsItsInvariants) {
   ANGIOMESH_REQUIRE_SHARED_DATA(data);
-  const auto result = pipeline::run({data / GetParam(), nullptr}, {});
+  // Junctions by MIQ; a patch it cannot quadrangulate keeps its triangles (counted below).
+  pipeline::Params params;
+  pipeline::apply(params, "junction_mesher", "miq");
+  pipeline::apply(params, "junction_fallback", "triangles");
+  const auto result = pipeline::run({data / GetParam(), nullptr}, params);
   ASSERT_EQ(result.last_stage, "assembly");
   ASSERT_TRUE(result.mesh);
   const PolygonSoup& m = *result.mesh;
@@ -57,8 +61,12 @@ TEST_P(PipelineOnRealData, EveryStageRunsAndTheMeshKeepsItsInvariants) {
     }
   }
   EXPECT_GT(tubes, 0);
-  std::printf("%s: %d tubes, %d junctions, %d endpoints; %zu faces, quad ratio %.3f\n", GetParam(),
-              tubes, junctions, endpoints, m.faces.size(), whole.quad_ratio);
+  const auto& miq = result.stages[result.stages.size() - 3].stats;
+  ASSERT_EQ(miq["mesher"], "miq");
+  std::printf("%s: %d tubes, %d junctions, %d endpoints; %zu faces, quad ratio %.3f; MIQ patches "
+              "%d, kept as triangles %d\n",
+              GetParam(), tubes, junctions, endpoints, m.faces.size(), whole.quad_ratio,
+              miq["junctions"].get<int>(), miq["kept_as_triangles"].get<int>());
   RecordProperty("tubes", tubes);
   RecordProperty("junctions", junctions);
   RecordProperty("endpoints", endpoints);

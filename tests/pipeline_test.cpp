@@ -11,6 +11,7 @@
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
+#include <cstdio>
 #include <set>
 
 namespace angiomesh {
@@ -167,7 +168,11 @@ TEST(PipelineTest, EndsWithOneClosedGenusZeroQuadDominantMeshWithSegmentLabels) 
     }
   }
   ASSERT_GT(tube_faces, 0);
-  EXPECT_GT(double(tube_quads) / double(tube_faces), 0.9) << "tubes are quads but at transitions";
+  // Tubes are quads but at their transitions (sample counts doubling towards the interface with
+  // more samples; with MIQ junctions the two interfaces of a tube differ more, ~10 % triangles),
+  // and no inner tube vertex off a transition is irregular.
+  EXPECT_GT(double(tube_quads) / double(tube_faces), 0.8) << "tubes are quads but at transitions";
+  EXPECT_EQ(r.stages[7].stats["irregular_vertices_off_transitions"], 0);
 }
 
 TEST(PipelineTest, ASurfaceFileEntersAtConditioning) {
@@ -190,9 +195,9 @@ TEST(PipelineTest, ASurfaceFileEntersAtConditioning) {
 // Junctions by MIQ (stage 7) hand their boundary vertices to the tubes (stage 8): the assembled
 // mesh is closed with no T-junction, and the junctions are quads.
 TEST(PipelineTest, MiqJunctionsMeetTheTubesInOneClosedQuadDominantMesh) {
-  pipeline::Params p;
-  pipeline::apply(p, "junction_mesher", "miq");
-  pipeline::apply(p, "junction_fallback", "triangles");
+  pipeline::Params p;  // the defaults: junction_mesher=miq, junction_fallback=triangles
+  EXPECT_EQ(p.junction_mesher, pipeline::JunctionMesher::kMiq);
+  EXPECT_EQ(p.junction_fallback, pipeline::JunctionFallback::kTriangles);
   const auto r = pipeline::run(phantom_input(), p);
   ASSERT_TRUE(r.mesh);
   const auto& result = r.report["result"];
@@ -221,6 +226,59 @@ TEST(PipelineTest, MiqJunctionsMeetTheTubesInOneClosedQuadDominantMesh) {
   ASSERT_GT(miq_faces, 0);
   EXPECT_EQ(miq_quads, miq_faces);
   EXPECT_LT(result["angle_deviation_mean_deg"].get<double>(), 10.0);
+}
+
+// Issue 7's whole-pipeline check on every small preset: the MIQ mesh is closed, genus 0, without
+// inverted faces, angles within 10° of 90° on average, and — where every junction patch and tube
+// was quad-meshed — at least 95 % quads.
+class MiqOnPreset : public ::testing::TestWithParam<phantom::Preset> {};
+
+TEST_P(MiqOnPreset, GivesAClosedGenusZeroQuadMesh) {
+  pipeline::Params p;
+  pipeline::apply(p, "junction_mesher", "miq");
+  pipeline::apply(p, "junction_fallback", "triangles");
+  const auto r = pipeline::run(phantom_input(GetParam()), p);
+  const auto& result = r.report["result"];
+  EXPECT_EQ(result["closed"], true);
+  EXPECT_EQ(result["manifold"], true);
+  EXPECT_EQ(result["genus"], 0);
+  EXPECT_EQ(result["inverted_faces"], 0);
+  EXPECT_LE(result["angle_deviation_mean_deg"].get<double>(), 10.0);
+  const auto& junctions = r.stages[6].stats;
+  const auto& tubes = r.stages[7].stats;
+  EXPECT_EQ(tubes["irregular_vertices_off_transitions"], 0);
+  const bool all_quad_meshed = junctions["kept_as_triangles"] == 0 &&
+                               tubes["kept_as_triangles"] == 0 &&
+                               tubes["junctions_kept_as_triangles_for_tubes"].empty();
+  std::printf("quad ratio %.3f, patches %d, kept as triangles %d\n",
+              result["quad_ratio"].get<double>(), junctions["junctions"].get<int>(),
+              junctions["kept_as_triangles"].get<int>());
+  if (all_quad_meshed) EXPECT_GE(result["quad_ratio"].get<double>(), 0.95);
+}
+
+INSTANTIATE_TEST_SUITE_P(Presets, MiqOnPreset,
+                         ::testing::Values(phantom::Preset::kTree, phantom::Preset::kLoop,
+                                           phantom::Preset::kKissing, phantom::Preset::kTortuous,
+                                           phantom::Preset::kStenosis));
+
+// junction_fallback=fail: a patch MIQ cannot mesh fails the job with a typed error naming it and
+// why (stenosis has had such a patch; if every patch meshes there is nothing to fail).
+TEST(PipelineTest, JunctionFallbackFailNamesTheJunctionItCannotMesh) {
+  pipeline::Params p;
+  const auto lenient = pipeline::run(phantom_input(phantom::Preset::kStenosis), p);
+  const auto& kept = lenient.stages[6].stats["kept_as_triangles_junctions"];
+  if (kept.empty()) GTEST_SKIP() << "every junction patch of the stenosis phantom meshed";
+  const std::string reason = kept[0]["reason"];
+  EXPECT_FALSE(reason.empty());
+  pipeline::apply(p, "junction_fallback", "fail");
+  try {
+    pipeline::run(phantom_input(phantom::Preset::kStenosis), p);
+    GTEST_SKIP() << "the patch meshed in the second run (the skeleton is not reproducible)";
+  } catch (const InternalError& e) {
+    const std::string what = e.what();
+    EXPECT_NE(what.find("junction segment"), std::string::npos) << what;
+    EXPECT_NE(what.find("junction_fallback=triangles"), std::string::npos) << what;
+  }
 }
 
 TEST(PipelineTest, TrianglesJunctionMesherKeepsTheConditionedTriangles) {

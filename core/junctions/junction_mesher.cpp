@@ -18,8 +18,6 @@
 #include <cmath>
 #include <deque>
 #include <map>
-#include <cstdio>
-#include <cstdlib>
 
 namespace angiomesh::junctions {
 namespace {
@@ -183,12 +181,6 @@ class Mesher {
   JunctionMesh run() {
     const auto t0 = std::chrono::steady_clock::now();
     check_input(patch_, loops_, options_);
-    if (const char* dump = std::getenv("ANGIOMESH_MIQ_DUMP")) {  // MIQ2-TEMP: dev aid, removed
-      char name[128];
-      std::snprintf(name, sizeof name, "/p_%zu_%zu_%.6g.ply", patch_.n_faces(), patch_.n_vertices(),
-                    options_.target_edge_length);
-      mesh::write(mesh::to_soup(patch_), std::string(dump) + name);
-    }
     const CrossField field = cross_field(patch_);  // §2.3: aligned to the interfaces
     const CutGraph cut = cut_graph(patch_, field);  // to a disk through the singularities
     ParametrisationOptions po;

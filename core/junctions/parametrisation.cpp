@@ -10,7 +10,6 @@
 #include <algorithm>
 #include <array>
 #include <chrono>
-#include <cstdlib>
 #include <cmath>
 #include <map>
 #include <optional>
@@ -105,6 +104,16 @@ class Eliminator {
     for (const auto& [u, c] : last_users_) expr_[size_t(u)]->constant += c * d;
   }
 
+  // Calls f(i) for each variable whose expression the last add() or shift_last() changed: the
+  // only ones that can have become determined (a determined variable has no terms, so later
+  // eliminations never touch it again).
+  template <class F>
+  void for_touched(F&& f) const {
+    if (last_pivot_ < 0) return;
+    f(last_pivot_);
+    for (const auto& [u, c] : last_users_) f(u);
+  }
+
   // Variable i is fixed to a constant by the equalities so far.
   bool determined(int32_t i) const {
     return expr_[size_t(i)] && expr_[size_t(i)]->terms.empty();
@@ -171,6 +180,9 @@ class Parametriser {
     singularity_quantities();  // singular wedges at integer points
     const Eliminator equalities = *elim_;
     stiffness_.assign(mesh_.n_faces(), 1.0);
+    max_solves_ = std::clamp<int64_t>(int64_t(kSolveWork / double(mesh_.n_faces())), 8,
+                                      kMaxTotalSolves);
+    max_pass_solves_ = int32_t(std::clamp<int64_t>(max_solves_ / 3, 2, kMaxSolves));
     Eigen::VectorXd best_x;
     int64_t best_folds = -1, best_rounded = 0;
     for (int32_t pass = 0;; ++pass) {
@@ -179,13 +191,44 @@ class Parametriser {
       solve();
       if (pass == 0) out_.relaxed_energy = energy();
       if (options_.rounding == Rounding::kNone) break;
-      batched_rounding();  // MIQ's greedy mixed-integer rounding, many quantities per solve
-      int64_t folds = flips();
-      // Stiffening with the integers kept: one solve each.
-      for (int32_t i = 0; folds > 0 && i < kFixedStiffening; ++i) {
+      // MIQ's greedy mixed-integer rounding, many quantities per solve: interfaces first; if that
+      // leaves a quantity at a fraction (the parity of the interfaces decides a singularity's
+      // half-integer through det(I − R^r) = 2), once more with the singularities first.
+      const Eigen::VectorXd relaxed = x_;
+      std::optional<Eliminator> first_elim;
+      Eigen::VectorXd first_x;
+      int64_t first_rounded = 0, first_fractional = 0;
+      for (int32_t order = 0; order < 2; ++order) {
+        if (order == 1) {
+          first_elim = std::move(elim_);
+          first_x = x_;
+          first_rounded = out_.rounded;
+          elim_ = equalities;
+          x_ = relaxed;
+          out_.rounded = 0;
+        }
+        batched_rounding(order == 0 ? std::array<int32_t, 3>{0, 1, 2}
+                                    : std::array<int32_t, 3>{1, 0, 2});
+        const int64_t fractional = implied_fractions();
+        if (order == 0) {
+          first_fractional = fractional;
+          if (fractional == 0 || out_.solves >= max_solves_) break;
+        } else if (std::tuple(fractional, flips()) >=
+                   std::tuple(first_fractional, int64_t(0))) {
+          elim_ = std::move(first_elim);  // the second order is no better: keep the first
+          x_ = std::move(first_x);
+          out_.rounded = first_rounded;
+        }
+      }
+      int64_t folds = flips() + implied_fractions() * int64_t(mesh_.n_faces());
+      // Stiffening with the integers kept: one solve each. The next pass starts again from this
+      // pass's weights, stiffened once.
+      const std::vector<double> pass_stiffness = stiffness_;
+      const Eigen::VectorXd rounded_x = x_;
+      for (int32_t i = 0; folds > 0 && i < kFixedStiffening && out_.solves < max_solves_; ++i) {
         stiffen();
         solve();
-        folds = flips();
+        folds = flips() + implied_fractions() * int64_t(mesh_.n_faces());
         ++out_.stiffened_solves;
       }
       if (best_folds < 0 || folds < best_folds) {
@@ -193,7 +236,10 @@ class Parametriser {
         best_x = x_;
         best_rounded = out_.rounded;
       }
-      if (folds == 0 || pass == options_.stiffening_iterations || pass >= kPasses) break;
+      if (folds == 0 || pass == options_.stiffening_iterations || out_.solves >= max_solves_)
+        break;
+      stiffness_ = pass_stiffness;
+      x_ = rounded_x;
       stiffen();  // MIQ's local stiffening, then round again
       ++out_.stiffening_iterations;
     }
@@ -357,6 +403,8 @@ class Parametriser {
       if (singular[size_t(cut_.wedge_vertex[size_t(w)])])
         for (int c = 0; c < 2; ++c) add_quantity(uv(w, c), 1);
     out_.integer_quantities = int64_t(quantities_.size());
+    is_quantity_.assign(size_t(variables_), 0);
+    for (int32_t var : quantities_) is_quantity_[size_t(var)] = 1;
   }
 
   // Least squares in the free variables y, x = P y + q: (AP)ᵀ(AP) y = (AP)ᵀ(b − Aq).
@@ -394,16 +442,13 @@ class Parametriser {
     if (n > 0) {
       Eigen::SparseMatrix<double> AP(Eigen::Index(energy_.size()), n);
       AP.setFromTriplets(triplets.begin(), triplets.end());
-      Eigen::SparseMatrix<double> M = AP.transpose() * AP;
+      const Eigen::SparseMatrix<double> M = AP.transpose() * AP;
       // A free translation that no wedge uses would make M singular; a tiny ridge keeps it SPD
       // and leaves the solution unchanged to round-off.
-      double trace = 0;
-      for (int32_t k = 0; k < n; ++k) trace += M.coeff(k, k);
-      const double ridge = 1e-12 * trace / n;
-      for (int32_t k = 0; k < n; ++k) M.coeffRef(k, k) += ridge;
-      const auto tf0 = std::chrono::steady_clock::now();
-      Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>> ldlt(M);
-      spdlog::debug("MIQ2 solve: n {} triplets {} M nnz {} L nnz? factor {:.4f}s", n, triplets.size(), M.nonZeros(), std::chrono::duration<double>(std::chrono::steady_clock::now() - tf0).count());
+      const double ridge = 1e-12 * M.diagonal().sum() / n;
+      Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>> ldlt;
+      ldlt.setShift(ridge);
+      ldlt.compute(M);
       if (ldlt.info() != Eigen::Success)
         throw InternalError("junctions", "parametrisation: the factorisation failed");
       y = ldlt.solve(AP.transpose() * b);
@@ -470,19 +515,19 @@ class Parametriser {
   // skipped. A rounding that leaves an already-determined quantity at a fraction (a half-integer
   // singularity through det(I − R^r) = 2) takes the other neighbouring integer when that creates
   // none.
-  void batched_rounding() {
+  void batched_rounding(const std::array<int32_t, 3>& rank) {
     std::vector<char> done(quantities_.size(), 0);
     for (int32_t pass_solves = 0;; ++pass_solves) {
-      int32_t cls = 3;
+      int32_t cls = -1;  // the class of the lowest rank with an undetermined quantity
       for (size_t q = 0; q < quantities_.size(); ++q) {
         if (done[q]) continue;
         if (elim_->determined(quantities_[q])) {
           done[q] = 1;
           continue;
         }
-        cls = std::min(cls, priority_[q]);
+        if (cls < 0 || rank[size_t(priority_[q])] < rank[size_t(cls)]) cls = priority_[q];
       }
-      if (cls == 3) break;
+      if (cls < 0) break;
       std::vector<std::pair<double, int32_t>> candidates;  // (distance to an integer, quantity)
       for (size_t q = 0; q < quantities_.size(); ++q) {
         if (done[q] || priority_[q] != cls) continue;
@@ -490,21 +535,56 @@ class Parametriser {
         candidates.emplace_back(std::abs(v - std::round(v)), int32_t(q));
       }
       std::sort(candidates.begin(), candidates.end());
-      const bool all = pass_solves >= kMaxSolves;
+      const bool all = pass_solves >= max_pass_solves_;
       int64_t fractional = implied_fractions();
+      // A lone rounding (nothing else within kBatchDistance) that adds folds is tried at the
+      // other neighbouring integer too, as in the one-at-a-time greedy rounding.
+      const bool lone = !all && (candidates.size() == 1 || candidates[1].first > kBatchDistance);
+      const int64_t folds_before = lone ? flips() : 0;
+      std::optional<Eliminator> before;
+      Eigen::VectorXd x_before;
+      if (lone) {
+        before = *elim_;
+        x_before = x_;
+      }
       int32_t batch = 0;
       for (const auto& [distance, q] : candidates) {
-        if (batch > 0 && !all && distance > (cls == 0 ? kBatch0 : kBatchDistance)) break;
+        if (batch > 0 && !all && distance > kBatchDistance) break;
         done[size_t(q)] = 1;
         if (elim_->determined(quantities_[size_t(q)])) continue;
         fractional = round_quantity(q, fractional);
         ++batch;
       }
       solve();
-      spdlog::debug("junctions: rounded {} quantities of class {} in one solve, energy {:.4g}, "
-                    "{} folded, {} fractional",
-                    batch, cls, energy(), flips(), fractional);
+      if (lone && batch == 1 && flips() > folds_before)
+        try_other_integer(candidates[0].second, std::move(*before), std::move(x_before));
+      if (spdlog::should_log(spdlog::level::debug))
+        spdlog::debug("junctions: rounded {} quantities of class {} in one solve, energy {:.4g}, "
+                      "{} folded, {} fractional",
+                      batch, cls, energy(), flips(), fractional);
     }
+  }
+
+  // The lone rounding of quantity q (from the state `before`, x_before) folded triangles: the
+  // other neighbouring integer is solved for too and the better of the two kept (fewer fractional
+  // quantities, then fewer folds, then lower energy).
+  void try_other_integer(int32_t q, Eliminator before, Eigen::VectorXd x_before) {
+    const int32_t var = quantities_[size_t(q)];
+    const double value = before.value(var, x_before);
+    const double chosen = elim_->constant(var);
+    const double nearest = std::round(value);
+    const double other = chosen != nearest ? nearest : value >= nearest ? nearest + 1 : nearest - 1;
+    const auto score = [&] { return std::tuple(implied_fractions(), flips(), energy()); };
+    const auto first = score();
+    Eliminator first_elim = std::move(*elim_);
+    Eigen::VectorXd first_x = std::move(x_);
+    elim_ = std::move(before);
+    x_ = std::move(x_before);
+    elim_->add(Row{{var, 1.0}}, other);
+    solve();
+    if (score() < first) return;
+    elim_ = std::move(first_elim);
+    x_ = std::move(first_x);
   }
 
   // Fixes quantity q to the integer nearest to its current value (the free variables at x_, the
@@ -516,19 +596,29 @@ class Parametriser {
     const double nearest = std::round(value);
     elim_->add(Row{{var, 1.0}}, nearest);
     ++out_.rounded;
-    int64_t fractional = implied_fractions();
-    if (fractional <= fractional_before) return fractional;
+    const int64_t fractional = touched_fractions();
+    if (fractional == 0) return fractional_before;
     const double step = value >= nearest ? 1.0 : -1.0;
     elim_->shift_last(step);
-    const int64_t other = implied_fractions();
-    if (other < fractional) return other;
+    const int64_t other = touched_fractions();
+    if (other < fractional) return fractional_before + other;
     elim_->shift_last(-step);
-    spdlog::debug("junctions: rounding quantity {} (class {}, var {}, {:.3f}) leaves {} implied quantities fractional", q,
-                  priority_[size_t(q)], var, value, fractional);
-    for (size_t k = 0; k < quantities_.size(); ++k)
-      if (elim_->determined(quantities_[k]) && std::abs(elim_->constant(quantities_[k]) - std::round(elim_->constant(quantities_[k]))) > 1e-6)
-        spdlog::debug("   fractional q {} class {} var {} = {}", k, priority_[k], quantities_[k], elim_->constant(quantities_[k]));
-    return fractional;
+    spdlog::debug("junctions: rounding quantity {} (class {}, {:.3f}) leaves {} implied "
+                  "quantities fractional",
+                  q, priority_[size_t(q)], value, fractional);
+    return fractional_before + fractional;
+  }
+
+  // Integer quantities that the last elimination determined at a fraction (O(touched), not
+  // O(quantities): the greedy loop calls this once or twice per rounded quantity).
+  int64_t touched_fractions() const {
+    int64_t n = 0;
+    elim_->for_touched([&](int32_t i) {
+      if (!is_quantity_[size_t(i)] || !elim_->determined(i)) return;
+      const double c = elim_->constant(i);
+      n += std::abs(c - std::round(c)) > 1e-6;
+    });
+    return n;
   }
 
   // Integer quantities that the equalities fixed so far determine completely but at a value that
@@ -544,15 +634,20 @@ class Parametriser {
     return n;
   }
 
-  // MIQ2-TEMP env overrides for tuning
-  static double envd(const char* n, double d) { const char* v = std::getenv(n); return v ? std::atof(v) : d; }
-  const double kBatchDistance = envd("MIQ_BATCH", 0.2);  // quantities this close to an integer are
-                                                  // rounded together
-  const int32_t kMaxSolves = int32_t(envd("MIQ_MAXSOLVES", 12));       // solves per rounding pass before the rest of
+  static constexpr double kBatchDistance = 0.2;  // quantities this close to an integer are
+                                                  // rounded together, in one solve
+  static constexpr int32_t kMaxSolves = 12;       // solves per rounding pass before the rest of
                                                   // each class is rounded at once
-  const int32_t kFixedStiffening = int32_t(envd("MIQ_FIXSTIFF", 5));  // stiffened re-solves with the integers kept
-  const int32_t kPasses = int32_t(envd("MIQ_PASSES", 100));
-  const double kBatch0 = envd("MIQ_BATCH0", 0.2);
+  static constexpr int32_t kFixedStiffening = 5;  // stiffened re-solves with the integers kept,
+                                                  // per rounding pass
+  static constexpr int64_t kMaxTotalSolves = 150;  // no further rounding pass after this many
+                                                   // solves (bounds a patch that keeps folding)
+  // The solve budget scales with the patch: at most kSolveWork / faces solves in all (one solve
+  // costs ~ faces), within [8, kMaxTotalSolves]; a pass rounds the rest at once after a third of
+  // that (≤ kMaxSolves). A 5k-face patch keeps the full budget, a 50k-face one gets 15 solves.
+  static constexpr double kSolveWork = 750000;
+  int64_t max_solves_ = kMaxTotalSolves;
+  int32_t max_pass_solves_ = kMaxSolves;
 
   void write_result() {
     out_.energy = energy();
@@ -582,6 +677,7 @@ class Parametriser {
   std::vector<std::pair<Row, double>> equalities_;  // transitions and boundary iso-lines
   std::vector<int32_t> quantities_;                 // variables that must be integers
   std::vector<int32_t> priority_;                   // per quantity: rounding class, 0 first
+  std::vector<char> is_quantity_;                   // per variable: 1 if it must be an integer
   Eigen::VectorXd x_;
   std::vector<double> stiffness_;  // #F, the weight of each face's energy (MIQ's stiffening)
 };

@@ -21,16 +21,18 @@
 // of CoMISo's constrained solver: each constraint expresses one variable through the others; a
 // constraint that reduces to 0 = 0 is redundant and dropped). The energy is then a least squares
 // problem in the remaining free variables, solved by its normal equations (Eigen SimplicialLDLT).
-// Greedy rounding (MIQ): solve the relaxed problem, round the integer quantity closest to an
-// integer, add it as an equality, re-eliminate, refactor and re-solve; until every integer quantity
-// is fixed or implied. Each step refactors from scratch (no incremental update). Order: boundary
-// iso-values and singular wedges first, translations last (a translation rounded before the
-// singularity its cut ends at can imply a half-integer singularity, t = (I − R^r)·x_s). Where the
-// nearest integer folds triangles or leaves an already-determined integer quantity fractional (a
-// half-integer singularity through det(I − R^r) = 2), the other neighbouring integer is tried. If
-// the result still folds, the whole rounding is re-run with the distorted faces' weights raised
-// (MIQ's local stiffening), up to stiffening_iterations times; the least folded last pass is
-// returned.
+// Greedy rounding (MIQ), in batches (CoMISo's "multiple rounding"): solve the relaxed problem;
+// round every undetermined quantity of the current class within 0.2 of an integer (at least the
+// nearest one), nearest first, each added as an equality and eliminated at once; then one solve.
+// After 12 solves in a pass the rest of each class is rounded at once. Classes: boundary
+// iso-values, then singular wedges, then translations (a translation rounded before the
+// singularity its cut ends at can imply a half-integer singularity, t = (I − R^r)·x_s). A rounding
+// that leaves an already-determined integer quantity fractional takes the other neighbouring
+// integer (a constant shift of the last elimination, no re-elimination); if fractions remain, the
+// pass is repeated with the singularities first and the better order kept. If (u, v) folds, up to
+// 5 re-solves with stiffened faces keep the integers; then the whole rounding is re-run with the
+// stiffened weights (MIQ's local stiffening), up to stiffening_iterations times and until 150
+// solves; the least folded pass is returned.
 #include "angiomesh/junctions/cross_field.h"
 #include "angiomesh/junctions/cut_graph.h"
 #include "angiomesh/mesh/mesh.h"

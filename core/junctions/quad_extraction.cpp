@@ -109,6 +109,7 @@ class Extractor {
       trace_iso_lines();    // one half-edge per direction, to the next integer point
       check_reverses();     // every half-edge's reverse traces back to it
       walk_faces();         // next = clockwise after the reverse
+      dissolve_valence_two();  // an index-1/2 singularity: its two quads become one
       build_mesh();
     } catch (const Failure& f) {
       out_.failure = "quad extraction: " + f.what;
@@ -592,9 +593,49 @@ class Extractor {
       }
   }
 
+  // An interior point in exactly two quads (p, a, b, c) and (p, c, d, a) — the integer point of an
+  // index +1/2 singularity (the cross field puts one on small, strongly curved caps) — has two
+  // corners of ≈ 180°, which invert once the quads are flat in 3D. The two quads become
+  // (a, b, c, d) and p is dropped: still all quads, the singularity inside the merged one.
+  void dissolve_valence_two() {
+    std::vector<std::vector<size_t>> incident(points_.size());
+    for (size_t i = 0; i < faces_.size(); ++i)
+      for (int32_t v : faces_[i]) incident[size_t(v)].push_back(i);
+    std::vector<char> dead(faces_.size(), 0);
+    removed_.assign(points_.size(), 0);
+    for (size_t p = 0; p < points_.size(); ++p) {
+      if (points_[p].boundary || incident[p].size() != 2) continue;
+      const size_t i = incident[p][0], j = incident[p][1];
+      if (i == j || dead[i] || dead[j] || faces_[i].size() != 4 || faces_[j].size() != 4) continue;
+      auto from_p = [&](std::vector<int32_t> f) {
+        std::rotate(f.begin(), std::find(f.begin(), f.end(), int32_t(p)), f.end());
+        return f;
+      };
+      const auto f = from_p(faces_[i]), g = from_p(faces_[j]);
+      if (g[1] != f[3] || g[3] != f[1] || g[2] == f[2]) continue;
+      faces_[i] = {f[1], f[2], f[3], g[2]};
+      dead[j] = 1;
+      removed_[p] = 1;
+      for (int32_t v : g)
+        for (auto& k : incident[size_t(v)])
+          if (k == j) k = i;
+    }
+    size_t kept = 0;
+    for (size_t i = 0; i < faces_.size(); ++i)
+      if (!dead[i]) {
+        if (kept != i) faces_[kept] = std::move(faces_[i]);
+        ++kept;
+      }
+    faces_.resize(kept);
+  }
+
   void build_mesh() {
     auto& m = out_.mesh;
-    for (const auto& p : points_) {
+    std::vector<int32_t> vertex(points_.size(), -1);  // point → output vertex
+    for (size_t i = 0; i < points_.size(); ++i) {
+      if (removed_[i]) continue;
+      vertex[i] = int32_t(m.n_vertices());
+      const auto& p = points_[i];
       const Tri& t = tris_[size_t(p.face)];
       Vector3d b = Vector3d::Zero();
       if (p.kind == Kind::kVertex) {
@@ -629,7 +670,7 @@ class Extractor {
     check_manifold();
     for (const auto& f : faces_) {
       std::vector<PolyMesh::VertexHandle> vs;
-      for (int32_t v : f) vs.emplace_back(v);
+      for (int32_t v : f) vs.emplace_back(vertex[size_t(v)]);
       if (!m.add_face(vs).is_valid())
         throw Failure{"the faces do not form a manifold mesh (a face through " +
                       where(points_[size_t(f[0])]) + " cannot be added)"};
@@ -644,6 +685,9 @@ class Extractor {
     std::vector<std::vector<std::pair<int32_t, int32_t>>> arcs(points_.size());
     for (size_t i = 0; i < faces_.size(); ++i) {
       const auto& f = faces_[i];
+      if (f.size() < 3)  // a two-sided face (a fold) makes OpenMesh assert
+        throw Failure{"a face of " + std::to_string(f.size()) + " sides at " +
+                      where(points_[size_t(f[0])])};
       auto sorted = f;  // a face through one point twice (a fold) makes OpenMesh assert
       std::sort(sorted.begin(), sorted.end());
       if (const auto d = std::adjacent_find(sorted.begin(), sorted.end()); d != sorted.end())
@@ -658,6 +702,7 @@ class Extractor {
       }
     }
     for (size_t v = 0; v < points_.size(); ++v) {
+      if (removed_[v]) continue;
       const auto& arc = arcs[v];
       if (arc.empty())
         throw Failure{where(points_[v]) + " is in no face"};
@@ -694,6 +739,7 @@ class Extractor {
   std::map<std::tuple<int32_t, long long, long long>, int32_t> face_points_;
   std::vector<std::vector<HalfEdge>> edges_;
   std::vector<std::vector<int32_t>> faces_;
+  std::vector<char> removed_;  // per point: dropped by dissolve_valence_two
 };
 
 }  // namespace

@@ -85,16 +85,25 @@ const std::map<std::string, Spec>& specs() {
           p.junction_radius_factor = parse_double(k, v, 0.5, 5);
         }}},
       {"junction_mesher",
-       {"triangles | miq", [](Params& p, const std::string& k, const std::string& v) {
+       {"miq | triangles: junctions by Mixed-Integer Quadrangulation, or their conditioned triangles",
+        [](Params& p, const std::string& k, const std::string& v) {
           if (v == "miq") p.junction_mesher = JunctionMesher::kMiq;
           else if (v == "triangles") p.junction_mesher = JunctionMesher::kTriangles;
           else throw InvalidInput(kStage, k + ": '" + v + "' is not one of miq|triangles");
         }}},
       {"junction_fallback",
-       {"fail | triangles", [](Params& p, const std::string& k, const std::string& v) {
+       {"triangles | fail: a junction MIQ cannot mesh keeps its triangles (named in the stats), or "
+        "fails the job",
+        [](Params& p, const std::string& k, const std::string& v) {
           if (v == "fail") p.junction_fallback = JunctionFallback::kFail;
           else if (v == "triangles") p.junction_fallback = JunctionFallback::kTriangles;
           else throw InvalidInput(kStage, k + ": '" + v + "' is not one of fail|triangles");
+        }}},
+      {"junction_max_faces",
+       {"10000, [100, 10000000]: junction patches with more triangles are not meshed by MIQ (a "
+        "junction failure, see junction_fallback)",
+        [](Params& p, const std::string& k, const std::string& v) {
+          p.junction_max_faces = parse_int(k, v, 100, 10000000);
         }}},
       {"anisotropy",
        {"3, [1, 10]: tube anisotropy s", [](Params& p, const std::string& k, const std::string& v) {
@@ -228,6 +237,7 @@ nlohmann::json to_json(const Params& p) {
       {"junction_radius_factor", p.junction_radius_factor},
       {"junction_mesher", p.junction_mesher == JunctionMesher::kMiq ? "miq" : "triangles"},
       {"junction_fallback", p.junction_fallback == JunctionFallback::kFail ? "fail" : "triangles"},
+      {"junction_max_faces", p.junction_max_faces},
       {"anisotropy", p.anisotropy},
       {"rotation_optimisation", p.rotation_optimisation},
       {"threads", p.threads},

@@ -27,8 +27,10 @@ struct Params {
   int smoothing_iterations = 3;            // conditioning smoothing passes, 0..100
   double prune_factor = 1.0;               // skeleton branches shorter than factor*radius are pruned
   double junction_radius_factor = 1.5;     // Algorithm 1 growth radius factor, 0.5..5
-  JunctionMesher junction_mesher = JunctionMesher::kTriangles;
-  JunctionFallback junction_fallback = JunctionFallback::kFail;
+  JunctionMesher junction_mesher = JunctionMesher::kMiq;
+  JunctionFallback junction_fallback = JunctionFallback::kTriangles;
+  int64_t junction_max_faces = 10000;      // larger junction patches are not given to MIQ (the
+                                           // rounding's cost grows steeply): a junction failure
   double anisotropy = 3.0;                 // tube anisotropy s, 1..10
   bool rotation_optimisation = true;       // tube ring rotation (paper §2.3)
   int threads = 0;                         // 0 = all hardware threads, else 1..256

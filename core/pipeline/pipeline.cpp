@@ -158,11 +158,8 @@ nlohmann::json run_levelset(State& s, const StageContext& ctx, Artifact& artifac
   arrival->spacing = s.volume->spacing;
   arrival->origin = s.volume->origin;
   arrival->direction = s.volume->direction;
-  arrival->data.resize(r.arrival.size());
   // The artifact is η clipped to 2t (unreached voxels too), enough to re-contour any level <= 2t.
-  const float clip = static_cast<float>(2 * r.level);
-  std::transform(r.arrival.begin(), r.arrival.end(), arrival->data.begin(),
-                 [clip](float e) { return std::min(e, clip); });
+  arrival->data = levelset::clipped_arrival(r, 2 * r.level);
   artifact.kind = Artifact::Kind::kVolume;
   artifact.volume = arrival;
   nlohmann::json seed_list = nlohmann::json::array();
@@ -421,10 +418,17 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
   auto body = [&](const tbb::blocked_range<size_t>& range) {
     for (size_t i = range.begin(); i != range.end(); ++i) {
       if (ctx.cancel.cancelled()) return;
-      try {
-        meshed[i] = junctions::mesh_junction(patches[i].mesh, patches[i].loops, options);
-      } catch (...) {
-        errors[i] = std::current_exception();
+      const auto faces = int64_t(patches[i].mesh.n_faces());
+      if (faces > s.params.junction_max_faces) {
+        meshed[i].failure = "a patch of " + std::to_string(faces) +
+                            " triangles is over junction_max_faces=" +
+                            std::to_string(s.params.junction_max_faces);
+      } else {
+        try {
+          meshed[i] = junctions::mesh_junction(patches[i].mesh, patches[i].loops, options);
+        } catch (...) {
+          errors[i] = std::current_exception();
+        }
       }
       std::lock_guard lock(progress_mutex);
       ctx.progress(double(++done) / double(patches.size()), "junctions");
@@ -530,6 +534,19 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
           {"kept_as_triangles_junctions", kept}};
 }
 
+// Inner vertices of a tube mesh whose valence is not 4 although none of their faces is a triangle,
+// i.e. irregular vertices away from the transitions (the paper's tubes have none).
+int64_t irregular_off_transitions(const PolyMesh& mesh) {
+  int64_t count = 0;
+  for (auto v : mesh.vertices()) {
+    if (mesh.is_boundary(v) || mesh.valence(v) == 4) continue;
+    bool at_transition = false;
+    for (auto f : mesh.vf_range(v)) at_transition = at_transition || mesh.valence(f) != 4;
+    count += !at_transition;
+  }
+  return count;
+}
+
 // A tube kept as its conditioned triangles (`tube`: its input to the tube mesher, `map` its vertices
 // in the segmented mesh, `ids` the assembly ids of its samples per side). Where a junction beside
 // it was meshed by MIQ (`conform` per side), that loop is rewritten to the junction's boundary
@@ -633,17 +650,30 @@ nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<i
   o.anisotropy = s.params.anisotropy;
   o.rotation_optimisation = s.params.rotation_optimisation;
   auto meshed = tubes::mesh_tubes(inputs, o, ctx);
-  int64_t quads = 0, triangles = 0, rings = 0, transitions = 0, kept = 0;
+  int64_t quads = 0, triangles = 0, rings = 0, transitions = 0, kept = 0, irregular = 0;
   double before = 0, after = 0;            // quad-weighted sums: the mean over all tube quads
   double tube_before = 0, tube_after = 0;  // per-tube means summed: the mean over tubes
   int64_t meshed_tubes = 0;
   nlohmann::json kept_list = nlohmann::json::array();
+  int64_t isotropic = 0;
   for (size_t t = 0; t < meshed.size(); ++t) {
     const auto& in = inputs[t];
     // A tube mesh with an inverted quad (a bend much sharper than the ring spacing, a wall pinched
-    // by a touching vessel) is not handed on: that tube keeps its conditioned triangles, and the
-    // stats name it.
-    const auto check = mesh::report(mesh::to_soup(meshed[t].mesh), nullptr, {false});
+    // by a touching vessel) is not handed on. It is meshed again with rings e_target apart
+    // (anisotropy 1), which follows a sharp bend; if that inverts too, the tube keeps its
+    // conditioned triangles, and the stats name it.
+    auto check = mesh::report(mesh::to_soup(meshed[t].mesh), nullptr, {false});
+    if ((check.inverted_faces > 0 || check.degenerate_faces > 0) && o.anisotropy > 1) {
+      tubes::Options isotropic_options = o;
+      isotropic_options.anisotropy = 1;
+      auto again = tubes::mesh_tube(in, isotropic_options, ctx);
+      const auto again_check = mesh::report(mesh::to_soup(again.mesh), nullptr, {false});
+      if (again_check.inverted_faces == 0 && again_check.degenerate_faces == 0) {
+        meshed[t] = std::move(again);
+        check = again_check;
+        ++isotropic;
+      }
+    }
     if (check.inverted_faces > 0 || check.degenerate_faces > 0) {
       spdlog::warn("tubes: tube segment {} has {} inverted and {} degenerate faces; kept as "
                    "triangles", segment_of[t], check.inverted_faces, check.degenerate_faces);
@@ -676,6 +706,7 @@ nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<i
     for (size_t j = 0; j < in.right_samples.size(); ++j)
       piece.shared[n_l + j] = sample_ids[t][1][j];
     const auto& st = meshed[t].stats;
+    irregular += irregular_off_transitions(meshed[t].mesh);
     quads += st.quads;
     triangles += st.triangles;
     rings += st.rings;
@@ -693,10 +724,12 @@ nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<i
   return {{"tubes", meshed.size()},
           {"kept_as_triangles", kept},
           {"kept_as_triangles_segments", kept_list},
+          {"remeshed_isotropic", isotropic},
           {"quads", quads},
           {"triangles", triangles},
           {"rings", rings},
           {"transitions", transitions},
+          {"irregular_vertices_off_transitions", irregular},
           {"target_edge_length", o.target_edge_length},
           {"anisotropy", o.anisotropy},
           {"angle_deviation_before", before / nq},
