@@ -418,9 +418,9 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
   auto body = [&](const tbb::blocked_range<size_t>& range) {
     for (size_t i = range.begin(); i != range.end(); ++i) {
       if (ctx.cancel.cancelled()) return;
-      const auto faces = int64_t(patches[i].mesh.n_faces());
-      if (faces > s.params.junction_max_faces) {
-        meshed[i].failure = "a patch of " + std::to_string(faces) +
+      const auto patch_faces = int64_t(patches[i].mesh.n_faces());
+      if (patch_faces > s.params.junction_max_faces) {
+        meshed[i].failure = "a patch of " + std::to_string(patch_faces) +
                             " triangles is over junction_max_faces=" +
                             std::to_string(s.params.junction_max_faces);
       } else {
