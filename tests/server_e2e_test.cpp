@@ -213,7 +213,12 @@ TEST(ServerE2E, SubmitWatchFetchGivesTheMeshOfALocalRun) {
     EXPECT_EQ(m->face_ints.count("segment"), 1u) << "the served mesh keeps its face labels";
     EXPECT_EQ(m->face_ints.count("kind"), 1u);
   }
-  EXPECT_NEAR(double(a.face_count()), double(b.face_count()), 0.1 * double(a.face_count()));
+  // The skeleton is not reproducible between processes, so a junction patch may fall back to its
+  // (denser) triangles in one run and not the other: the meshes are compared by the surface they
+  // describe, not by their face counts.
+  const auto between = angiomesh::mesh::report(b, &a, {false});
+  ASSERT_TRUE(between.distance);
+  EXPECT_LT(between.distance->hausdorff, 1.0) << "mm; both approximate the same conditioned surface";
 
   // Every format converts; a watch resumed after the last event sends nothing.
   for (const char* ext : {"obj", "off", "vtk", "stl", "pb"}) {
