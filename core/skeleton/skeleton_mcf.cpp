@@ -4,6 +4,132 @@
 
 #include "angiomesh/util/error.h"
 
+#include <sys/mman.h>
+
+#include <algorithm>
+#include <cstddef>
+#include <cstdint>
+#include <new>
+#include <vector>
+
+// Address-ordered allocation for CGAL's contraction (reproducibility, docs/conditioning-skeleton.md).
+//
+// CGAL's Mean_curvature_flow_skeletonization copies the mesh into a Polyhedron_3, whose handles
+// are pointers, and orders its collapse candidates in a std::set of those handles: the collapse
+// order, and so the skeleton, follows heap addresses, which depend on whatever the process
+// allocated before (another job, a test, worker threads). Every CGAL container of this file takes
+// its allocator from the CGAL_ALLOCATOR macro, so it is defined, before any CGAL header, as an
+// allocator that serves one contraction from one contiguous reservation in allocation order: the
+// relative order of any two addresses is then a function of the sequence of allocations, which is
+// a function of the input. Freed blocks are reused last-in first-out per size, which is just as
+// deterministic and keeps the footprint that of a general-purpose heap. Outside a contraction
+// (no arena active on the thread) the allocator is std::allocator's operator new.
+namespace angiomesh::skeleton::detail {
+
+class OrderedArena {
+ public:
+  // Reserves address space only; pages are committed as they are touched (MAP_NORESERVE).
+  explicit OrderedArena(size_t bytes) : size_(bytes) {
+    void* p = ::mmap(nullptr, bytes, PROT_READ | PROT_WRITE,
+                     MAP_PRIVATE | MAP_ANONYMOUS | MAP_NORESERVE, -1, 0);
+    base_ = p == MAP_FAILED ? nullptr : static_cast<std::byte*>(p);
+  }
+  ~OrderedArena() {
+    if (base_) ::munmap(base_, size_);
+  }
+  OrderedArena(const OrderedArena&) = delete;
+  OrderedArena& operator=(const OrderedArena&) = delete;
+
+  bool reserved() const { return base_ != nullptr; }
+  size_t used() const { return used_; }  // bytes handed out from the reservation, high-water
+  bool owns(const void* p) const {
+    const auto* b = static_cast<const std::byte*>(p);
+    return base_ && b >= base_ && b < base_ + size_;
+  }
+  // nullptr when the reservation is used up (the caller falls back to operator new).
+  void* allocate(size_t bytes) {
+    bytes = rounded(bytes);
+    if (const size_t c = bytes / kGrain; c < free_.size() && !free_[c].empty()) {
+      void* p = free_[c].back();
+      free_[c].pop_back();
+      return p;
+    }
+    if (!base_ || size_ - used_ < bytes) return nullptr;
+    void* p = base_ + used_;
+    used_ += bytes;
+    return p;
+  }
+  void deallocate(void* p, size_t bytes) {
+    const size_t c = rounded(bytes) / kGrain;
+    if (c >= free_.size()) free_.resize(c + 1);
+    free_[c].push_back(p);
+  }
+
+  // The arena serving allocations on this thread, or nullptr.
+  static OrderedArena*& current() {
+    thread_local OrderedArena* arena = nullptr;
+    return arena;
+  }
+
+ private:
+  static constexpr size_t kGrain = 16;  // alignment and size class granularity, bytes
+  static size_t rounded(size_t bytes) {
+    return (std::max<size_t>(bytes, 1) + kGrain - 1) / kGrain * kGrain;
+  }
+
+  std::byte* base_ = nullptr;
+  size_t size_ = 0, used_ = 0;
+  std::vector<std::vector<void*>> free_;  // freed blocks per size class, reused LIFO
+};
+
+// Makes `arena` the current one of this thread for the scope's lifetime.
+class ArenaScope {
+ public:
+  explicit ArenaScope(OrderedArena& arena) : previous_(OrderedArena::current()) {
+    if (arena.reserved()) OrderedArena::current() = &arena;
+  }
+  ~ArenaScope() { OrderedArena::current() = previous_; }
+  ArenaScope(const ArenaScope&) = delete;
+  ArenaScope& operator=(const ArenaScope&) = delete;
+
+ private:
+  OrderedArena* previous_;
+};
+
+template <class T>
+struct OrderedAllocator {
+  using value_type = T;
+  OrderedAllocator() noexcept = default;
+  template <class U>
+  OrderedAllocator(const OrderedAllocator<U>&) noexcept {}
+
+  T* allocate(size_t n) {
+    static_assert(alignof(T) <= 16, "OrderedArena aligns to 16 bytes");
+    if (OrderedArena* arena = OrderedArena::current())
+      if (void* p = arena->allocate(n * sizeof(T))) return static_cast<T*>(p);
+    return static_cast<T*>(::operator new(n * sizeof(T)));
+  }
+  void deallocate(T* p, size_t n) noexcept {
+    OrderedArena* arena = OrderedArena::current();
+    if (arena && arena->owns(p)) {
+      arena->deallocate(p, n * sizeof(T));
+    } else {
+      ::operator delete(p);
+    }
+  }
+  template <class U>
+  bool operator==(const OrderedAllocator<U>&) const noexcept { return true; }
+  template <class U>
+  bool operator!=(const OrderedAllocator<U>&) const noexcept { return false; }
+};
+
+}  // namespace angiomesh::skeleton::detail
+
+#ifdef CGAL_ALLOCATOR
+#error "skeleton_mcf.cpp defines CGAL_ALLOCATOR itself; include it before any CGAL header"
+#endif
+#define CGAL_ALLOCATOR(T) ::angiomesh::skeleton::detail::OrderedAllocator<T>
+
 #include <CGAL/Mean_curvature_flow_skeletonization.h>
 #include <CGAL/Polygon_mesh_processing/measure.h>
 #include <CGAL/Polygon_mesh_processing/remesh.h>
@@ -16,7 +142,6 @@
 #include <CGAL/Surface_mesh_simplification/edge_collapse.h>
 #include <spdlog/spdlog.h>
 
-#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <limits>
@@ -144,8 +269,16 @@ RawSkeleton contract(const TriMesh& mesh, const Options& o, const StageContext& 
   context.cancel.throw_if_cancelled(kStage);
   context.progress(0.1, "contracting");
 
-  // 2. Mean curvature flow contraction [19], one step at a time so cancellation is prompt.
+  // 2. Mean curvature flow contraction [19], one step at a time so cancellation is prompt. The
+  //    contraction's CGAL containers live in an address-ordered arena (top of the file). It
+  //    reserves 64 KiB of address space per coarse vertex, far more than it touches (see the
+  //    debug line at the end), and only the touched pages are memory.
   t = Clock::now();
+  OrderedArena arena(std::max<size_t>(size_t(1) << 30, size_t(coarse.number_of_vertices()) << 16));
+  if (!arena.reserved())
+    spdlog::warn("skeleton: no address space for the ordered arena; the skeleton may differ "
+                 "between processes");
+  const ArenaScope arena_scope(arena);
   Skeletonization mcs(coarse);
   mcs.set_max_iterations(std::size_t(o.max_iterations));
   mcs.set_area_variation_factor(o.area_variation_factor);
@@ -190,9 +323,9 @@ RawSkeleton contract(const TriMesh& mesh, const Options& o, const StageContext& 
       raw.parents[size_t(node_of_coarse[size_t(c)])].push_back(int32_t(v));
     }
   }
-  spdlog::debug("skeleton: contracted {} vertices in {} steps ({:.2f} s), {} nodes, {} edges",
-                raw.contraction_vertices, raw.iterations, raw.seconds_contraction, n,
-                raw.edges.size());
+  spdlog::debug("skeleton: contracted {} vertices in {} steps ({:.2f} s, arena {:.1f} MiB), {} "
+                "nodes, {} edges", raw.contraction_vertices, raw.iterations,
+                raw.seconds_contraction, double(arena.used()) / (1 << 20), n, raw.edges.size());
   return raw;
 }
 
