@@ -15,12 +15,14 @@
 #include "angiomesh/v1/meshing.grpc.pb.h"
 
 #include <google/protobuf/util/json_util.h>
+#include <grpcpp/generic/generic_stub.h>
 #include <grpcpp/grpcpp.h>
 #include <nlohmann/json.hpp>
 
 #include <array>
 #include <cstring>
 #include <filesystem>
+#include <future>
 #include <fstream>
 #include <iostream>
 #include <thread>
@@ -216,7 +218,8 @@ struct Connection {
   double timeout_s = 30;   // connect / unary call deadline
   bool json = false;
 
-  std::unique_ptr<v1::Meshing::Stub> stub() const {
+  std::unique_ptr<v1::Meshing::Stub> stub() const { return v1::Meshing::NewStub(channel()); }
+  std::shared_ptr<grpc::Channel> channel() const {
     std::shared_ptr<grpc::ChannelCredentials> creds = grpc::InsecureChannelCredentials();
     grpc::ChannelArguments args;
     args.SetMaxReceiveMessageSize(8 << 20);
@@ -228,7 +231,7 @@ struct Connection {
       creds = grpc::SslCredentials(ssl);
       if (!tls_server_name.empty()) args.SetSslTargetNameOverride(tls_server_name);
     }
-    return v1::Meshing::NewStub(grpc::CreateCustomChannel(server, creds, args));
+    return grpc::CreateCustomChannel(server, creds, args);
   }
   void prepare(grpc::ClientContext& context, bool deadline = true) const {
     if (!token.empty()) context.AddMetadata("authorization", "Bearer " + token);
@@ -708,6 +711,48 @@ v1::JobState parse_state(const std::string& name) {
   return state;
 }
 
+// grpc.health.v1.Health/Check through the generic stub, so the client needs no copy of
+// health.proto: the request is HealthCheckRequest{service = 1: string}, the answer
+// HealthCheckResponse{status = 1: enum}, encoded here by hand (tag 0x0a: field 1, length-
+// delimited; tag 0x08: field 1, varint). Returns the status name (SERVING = 1, NOT_SERVING = 2,
+// SERVICE_UNKNOWN = 3, UNKNOWN = 0).
+std::string health_check(const Connection& conn, const std::string& service) {
+  std::string request;
+  if (!service.empty()) {
+    if (service.size() > 127) throw Exit{kBadInput, "service name longer than 127 bytes"};
+    request = std::string{'\x0a', char(service.size())} + service;
+  }
+  grpc::Slice slice(request);
+  grpc::ByteBuffer request_buffer(&slice, 1);
+  grpc::ByteBuffer response_buffer;
+  grpc::ClientContext context;
+  conn.prepare(context);
+  grpc::GenericStub stub(conn.channel());
+  std::promise<grpc::Status> done;
+  stub.UnaryCall(&context, "/grpc.health.v1.Health/Check", grpc::StubOptions(), &request_buffer,
+                 &response_buffer, [&done](grpc::Status status) { done.set_value(status); });
+  const grpc::Status status = done.get_future().get();
+  if (!status.ok()) {
+    const int code = status.error_code() == grpc::StatusCode::UNAVAILABLE ||
+                             status.error_code() == grpc::StatusCode::DEADLINE_EXCEEDED
+                         ? kUnreachable
+                         : kBadInput;
+    throw Exit{code, "health check of " + conn.server + ": " + status.error_message()};
+  }
+  std::vector<grpc::Slice> slices;
+  if (!response_buffer.Dump(&slices).ok()) throw Exit{kInternal, "unreadable health answer"};
+  std::string bytes;
+  for (const auto& s : slices) bytes.append(reinterpret_cast<const char*>(s.begin()), s.size());
+  int value = 0;  // proto3: a missing field is UNKNOWN (0)
+  if (bytes.size() >= 2 && bytes[0] == '\x08') value = static_cast<unsigned char>(bytes[1]);
+  switch (value) {
+    case 1: return "SERVING";
+    case 2: return "NOT_SERVING";
+    case 3: return "SERVICE_UNKNOWN";
+    default: return "UNKNOWN";
+  }
+}
+
 }  // namespace
 
 void add_remote_commands(CLI::App& app) {
@@ -827,6 +872,23 @@ void add_remote_commands(CLI::App& app) {
         [](auto& s, auto* ctx, const auto& r, auto* out) { return s.DeleteJob(ctx, r, out); });
     if (conn->json) std::cout << "{\"job_id\":\"" << *job_id << "\",\"deleted\":true}\n";
     else std::cout << "deleted " << *job_id << "\n";
+  });
+
+  auto service = std::make_shared<std::string>();
+  auto* health_cmd = app.add_subcommand(
+      "health", "Ask the server's grpc.health.v1 service; exit 0 only when SERVING (a probe for "
+                "container health checks and load balancers)");
+  health_cmd->add_option("--service", *service,
+                         "Service to ask about; default the whole server (\"\")");
+  add_connection_options(health_cmd, *conn);
+  health_cmd->callback([conn, service] {
+    const std::string status = health_check(*conn, *service);
+    if (conn->json) {
+      std::cout << nlohmann::json{{"server", conn->server}, {"status", status}}.dump() << "\n";
+    } else {
+      std::cout << status << "\n";
+    }
+    if (status != "SERVING") throw Exit{kUnreachable, conn->server + " is " + status};
   });
 
   auto stage = std::make_shared<std::string>();

@@ -4,7 +4,8 @@
 namespace angiomesh::cli {
 
 void add_remote_commands(CLI::App& app) {
-  for (const char* name : {"submit", "watch", "status", "list", "cancel", "delete", "fetch"}) {
+  for (const char* name : {"submit", "watch", "status", "list", "cancel", "delete", "fetch",
+                           "health"}) {
     app.add_subcommand(name, "Remote command (this build has no gRPC support)")
         ->allow_extras()
         ->callback([] {

@@ -29,8 +29,8 @@ services:
     stop_grace_period: 30s
     restart: unless-stopped
     healthcheck:
-      # The port accepts connections (see docker/Dockerfile's HEALTHCHECK).
-      test: ["CMD", "bash", "-c", "exec 3<>/dev/tcp/127.0.0.1/50051"]
+      # grpc.health.v1 answers SERVING (see docker/Dockerfile's HEALTHCHECK).
+      test: ["CMD", "angiomesh", "health", "--server", "127.0.0.1:50051", "--timeout", "4"]
       interval: 15s
       timeout: 5s
       retries: 3

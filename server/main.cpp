@@ -182,6 +182,9 @@ int main(int argc, char** argv) {
     builder.SetMaxReceiveMessageSize(4 << 20);
     std::unique_ptr<grpc::Server> rpc_server = builder.BuildAndStart();
     if (!rpc_server || port == 0) throw InvalidInput("server", "cannot listen on " + f.listen);
+    // The whole server ("") and the meshing service by name; SetServingStatus(bool) later
+    // flips both.
+    rpc_server->GetHealthCheckService()->SetServingStatus("angiomesh.v1.Meshing", true);
     rpc_server->GetHealthCheckService()->SetServingStatus(true);
     spdlog::info("angiomesh-server listening on {} (port {}, {}, {}), data in {}", f.listen, port,
                  tls ? (f.tls_client_ca.empty() ? "TLS" : "mutual TLS") : "plaintext",

@@ -566,6 +566,26 @@ TEST(ServerE2E, ADicomFolderUploadsAsAZipAndMeshes) {
   EXPECT_EQ(rep.genus, 0);
 }
 
+// `angiomesh health` is the container's and load balancers' probe: the standard
+// grpc.health.v1 service answers without a bearer token, for the server and the meshing service.
+TEST(ServerE2E, HealthAnswersServingWithoutAToken) {
+  TempDir tmp;
+  const fs::path tokens = tmp / "tokens.txt";
+  std::ofstream(tokens) << "alice alice-token-0123456789\n";
+  Server server(tmp / "data", {"--tokens", tokens.string()});
+  auto r = server.client("health");
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("SERVING"), std::string::npos) << r.output;
+  r = server.client("health --service angiomesh.v1.Meshing --json");
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_EQ(first_json(r.output).value("status", ""), "SERVING") << r.output;
+  r = server.client("health --service no.such.Service");
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("unknown"), std::string::npos) << r.output;
+  r = run_command((bin_dir() / "angiomesh").string() + " health --server 127.0.0.1:1 --timeout 2");
+  EXPECT_EQ(r.exit_code, 3) << r.output;
+}
+
 TEST(ServerE2E, UnreachableServerExitsThree) {
   const auto r = run_command((bin_dir() / "angiomesh").string() +
                              " list --server 127.0.0.1:1 --timeout 2");
