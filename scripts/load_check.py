@@ -7,6 +7,9 @@ streams, then measures GetJob latency (p50/p99 over --calls calls) and the serve
 (VmHWM). Prints one JSON object. Run with /usr/bin/python3 (needs python3-grpcio):
 
     /usr/bin/python3 scripts/load_check.py --bin build/bin
+    /usr/bin/python3 scripts/load_check.py --bin build/bin --slow-watchers 200 [--slow-input X]
+
+The second form measures the memory bound of watchers that stop reading (see slow_watchers).
 """
 import argparse
 import json
@@ -34,12 +37,87 @@ def peak_rss_bytes(pid):
     return 0
 
 
+def current_rss_bytes(pid):
+    with open("/proc/%d/status" % pid) as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) * 1024
+    return 0
+
+
+def slow_watchers(stub, args, address, pid):
+    """--slow-watchers N: N WatchJob streams that read nothing while a job runs.
+
+    Samples the server's RSS every 0.2 s from before the streams open to the job's end, then reads
+    every stalled stream to its end and checks that it still got every stage's StageFinished and
+    the terminal event (only intermediate progress may be coalesced away). Bounded buffers show as
+    an RSS increase per stalled watcher that does not grow with the number of events the job sends
+    (compare --slow-input phantom:tree with phantom:paper-scale).
+    """
+    job = subprocess.run([os.path.join(args.bin, "angiomesh"), "submit", args.slow_input,
+                          "--json", "--server", address], capture_output=True, text=True,
+                         check=True)
+    job_id = json.loads(job.stdout.splitlines()[0])["job_id"]
+    while stub.GetJob(pb.GetJobRequest(job_id=job_id)).state == pb.QUEUED:
+        time.sleep(0.05)
+    rss_before = current_rss_bytes(pid)
+    stalled = [stub.WatchJob(pb.WatchJobRequest(job_id=job_id)) for _ in range(args.slow_watchers)]
+    reader = {"events": 0, "finished": []}
+
+    def read_all():
+        for event in stub.WatchJob(pb.WatchJobRequest(job_id=job_id)):
+            reader["events"] += 1
+            if event.HasField("stage_finished"):
+                reader["finished"].append(event.stage_finished.summary.name)
+
+    fast = threading.Thread(target=read_all, daemon=True)
+    fast.start()
+    samples = []
+    terminal = (pb.SUCCEEDED, pb.FAILED, pb.CANCELLED)
+    while True:
+        samples.append(current_rss_bytes(pid))
+        if stub.GetJob(pb.GetJobRequest(job_id=job_id)).state in terminal:
+            break
+        time.sleep(0.2)
+    samples.append(current_rss_bytes(pid))
+    fast.join(timeout=30)
+    counts, complete = [], 0
+    for call in stalled:
+        n, finished, ended = 0, [], False
+        for event in call:
+            n += 1
+            if event.HasField("stage_finished"):
+                finished.append(event.stage_finished.summary.name)
+            ended |= event.HasField("finished")
+        counts.append(n)
+        complete += int(ended and finished == reader["finished"])
+    mib = 2 ** 20
+    return {
+        "slow_input": args.slow_input,
+        "job_state": pb.JobState.Name(stub.GetJob(pb.GetJobRequest(job_id=job_id)).state),
+        "stalled_watchers": args.slow_watchers,
+        "events_to_a_reading_watcher": reader["events"],
+        "events_per_stalled_watcher_min": min(counts) if counts else 0,
+        "events_per_stalled_watcher_max": max(counts) if counts else 0,
+        "stalled_watchers_with_every_stage_and_the_end": complete,
+        "server_rss_before_mib": round(rss_before / mib, 1),
+        "server_rss_max_while_stalled_mib": round(max(samples) / mib, 1),
+        "server_rss_at_end_mib": round(samples[-1] / mib, 1),
+        "rss_samples": len(samples),
+    }
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bin", default="build/bin", help="folder with angiomesh and angiomesh-server")
     ap.add_argument("--watchers", type=int, default=50)
     ap.add_argument("--queued", type=int, default=20)
     ap.add_argument("--calls", type=int, default=1000)
+    ap.add_argument("--slow-watchers", type=int, default=-1,
+                    help="instead: N watchers that read nothing while one job runs (memory bound; "
+                         "0 gives the baseline)")
+    ap.add_argument("--slow-input", default="phantom:paper-scale",
+                    help="the job for --slow-watchers")
     args = ap.parse_args()
 
     tmp = tempfile.mkdtemp(prefix="angiomesh-load-")
@@ -53,6 +131,10 @@ def main():
                 break
             time.sleep(0.05)
         address = "127.0.0.1:" + open(port_file).read().strip()
+        if args.slow_watchers >= 0:
+            stub = rpc.MeshingStub(grpc.insecure_channel(address))
+            print(json.dumps(slow_watchers(stub, args, address, server.pid)))
+            return 0
         slow = subprocess.run([os.path.join(args.bin, "angiomesh"), "submit", "phantom:paper-scale",
                                "--json", "--server", address], capture_output=True, text=True,
                               check=True)
