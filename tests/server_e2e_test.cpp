@@ -189,10 +189,9 @@ TEST(ServerE2E, SubmitWatchFetchGivesTheMeshOfALocalRun) {
   EXPECT_EQ(finished, angiomesh::pipeline::stage_names()) << "a stage_finished event per stage";
   EXPECT_EQ(terminal, "SUCCEEDED");
 
-  // Stages 1-3 are bit-reproducible across processes: the served isosurface is the local
-  // one. Later stages may differ in detail (CGAL's contraction orders its edge
-  // collapses by pointer address, docs/conditioning-skeleton.md), so the final meshes are compared
-  // by their invariants.
+  // The pipeline is bit-reproducible across processes and thread counts (the skeleton's
+  // contraction runs in an address-ordered arena, docs/conditioning-skeleton.md): the served
+  // stage artifacts and the final mesh are those of `angiomesh run`.
   const auto fetched_stage = server.client("fetch " + id + " --stage isosurface -o " +
                                            quote((tmp / "remote-isosurface.ply").string()));
   ASSERT_EQ(fetched_stage.exit_code, 0) << fetched_stage.output;
@@ -213,12 +212,9 @@ TEST(ServerE2E, SubmitWatchFetchGivesTheMeshOfALocalRun) {
     EXPECT_EQ(m->face_ints.count("segment"), 1u) << "the served mesh keeps its face labels";
     EXPECT_EQ(m->face_ints.count("kind"), 1u);
   }
-  // The skeleton is not reproducible between processes, so a junction patch may fall back to its
-  // (denser) triangles in one run and not the other: the meshes are compared by the surface they
-  // describe, not by their face counts.
-  const auto between = angiomesh::mesh::report(b, &a, {false});
-  ASSERT_TRUE(between.distance);
-  EXPECT_LT(between.distance->hausdorff, 1.0) << "mm; both approximate the same conditioned surface";
+  EXPECT_EQ(a.points, b.points) << "the served mesh has the vertices of `angiomesh run`";
+  EXPECT_EQ(a.faces, b.faces) << "the served mesh has the faces of `angiomesh run`";
+  EXPECT_EQ(a.face_ints, b.face_ints) << "and the same per-face segment and kind";
 
   // Every format converts; a watch resumed after the last event sends nothing.
   for (const char* ext : {"obj", "off", "vtk", "stl", "pb"}) {
