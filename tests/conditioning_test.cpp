@@ -12,6 +12,7 @@
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 #include <cmath>
+#include <iostream>
 #include <numbers>
 
 namespace angiomesh {
@@ -297,6 +298,59 @@ TEST(ConditioningTest, CapsTheThreeOpenEndsOfTheAortaStl) {
   EXPECT_LT(conditioned.stats.mean_distance, 0.5) << "mm";
   std::cout << "aorta open ends: " << repair.cap_faces << " cap faces, conditioned "
             << nlohmann::json(conditioning::to_json(conditioned.stats)).dump() << "\n";
+}
+
+// A C-shaped tube: a circle of radius r swept around the z axis at radius R from angle a to
+// 2π − a, closed by flat end caps. The caps face each other across a wedge-shaped gap of
+// 2ρ·sin(a) at distance ρ from the axis (the "kissing" of two vessel walls).
+PolygonSoup c_tube(double R, double r, double a, int nu, int nv) {
+  PolygonSoup s;
+  for (int i = 0; i <= nu; ++i)
+    for (int j = 0; j < nv; ++j) {
+      const double u = a + (2 * std::numbers::pi - 2 * a) * i / nu;
+      const double v = 2 * std::numbers::pi * j / nv;
+      s.points.emplace_back((R + r * std::cos(v)) * std::cos(u), (R + r * std::cos(v)) * std::sin(u),
+                            r * std::sin(v));
+    }
+  const int32_t first = int32_t(s.points.size());
+  for (double u : {a, 2 * std::numbers::pi - a}) s.points.emplace_back(R * std::cos(u), R * std::sin(u), 0);
+  auto id = [&](int i, int j) { return int32_t(i * nv + (j + nv) % nv); };
+  for (int i = 0; i < nu; ++i)
+    for (int j = 0; j < nv; ++j) {
+      s.faces.push_back({id(i, j), id(i + 1, j), id(i + 1, j + 1)});
+      s.faces.push_back({id(i, j), id(i + 1, j + 1), id(i, j + 1)});
+    }
+  for (int j = 0; j < nv; ++j) {
+    s.faces.push_back({first, id(0, j), id(0, j + 1)});
+    s.faces.push_back({first + 1, id(nu, j + 1), id(nu, j)});
+  }
+  return s;
+}
+
+TEST(ConditioningTest, KeepsNearlyTouchingWallsApart) {
+  // Target 0.5 mm; the caps are 0.05 mm (0.1 × target) apart at the inner rim, 0.1 mm outside.
+  const PolygonSoup input = c_tube(3, 1, std::asin(0.05 / 4), 150, 48);
+  ASSERT_EQ(mesh::report(input).self_intersections, 0) << "the input does not intersect itself";
+  conditioning::Options o;
+  o.target_edge_length = 0.5;
+  conditioning::Options plain = o;
+  plain.clearance_fraction = 0;
+  plain.repair_iterations = 0;
+  const auto p = conditioning::run(input, plain);
+  const auto r = conditioning::run(input, o);
+  std::cout << "plain: fallback " << p.stats.fallback << ", pairs " << p.stats.self_intersections_out
+            << "; with clearance and repair: " << r.stats.fallback << ", repaired pairs "
+            << r.stats.repair_pairs << ", limited vertices " << r.stats.clearance_limited_vertices
+            << "\n";
+  EXPECT_GT(r.stats.clearance_limited_vertices, 0) << "the caps' vertices see the facing cap";
+  EXPECT_EQ(r.stats.fallback, "none");
+  EXPECT_EQ(r.stats.self_intersections_out, 0);
+  const auto report = mesh::report(mesh::to_soup(r.mesh));
+  EXPECT_EQ(report.self_intersections, 0) << "no intersecting pair in the output";
+  EXPECT_TRUE(report.closed && report.manifold);
+  ASSERT_TRUE(report.genus.has_value());
+  EXPECT_EQ(*report.genus, 0);
+  EXPECT_EQ(report.components, 1);
 }
 
 }  // namespace

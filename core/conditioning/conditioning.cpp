@@ -7,12 +7,15 @@
 #include "angiomesh/util/error.h"
 
 #include <CGAL/Exact_predicates_inexact_constructions_kernel.h>
+#include <CGAL/Polygon_mesh_processing/compute_normal.h>
 #include <CGAL/Polygon_mesh_processing/orient_polygon_soup.h>
 #include <CGAL/Polygon_mesh_processing/polygon_soup_to_polygon_mesh.h>
 #include <CGAL/Polygon_mesh_processing/remesh.h>
 #include <CGAL/Polygon_mesh_processing/self_intersections.h>
 #include <CGAL/Polygon_mesh_processing/triangulate_hole.h>
 #include <CGAL/Surface_mesh.h>
+#include <CGAL/boost/graph/Euler_operations.h>
+#include <CGAL/box_intersection_d.h>
 #include <nlohmann/json.hpp>
 #include <spdlog/spdlog.h>
 #include <tbb/blocked_range.h>
@@ -233,8 +236,13 @@ ClosedMesh build_closed_mesh(const PolygonSoup& soup, ClosedMeshDefects& defects
 // Taubin λ|μ smoothing [17] with uniform weights: x ← x + λ·Δx, then x ← x + μ·Δx per iteration.
 // Neighbours in CSR form; each step is a Jacobi update (every vertex reads the previous
 // positions), so the result does not depend on the thread count.
-void smooth_taubin(ClosedMesh& m, const Options& o, const StageContext& context) {
+//
+// `cap` (optional, per vertex, mm): a vertex never ends a step farther than cap[v] from where it
+// started (its displacement is scaled back onto that ball), see vertex_clearance.
+void smooth_taubin(ClosedMesh& m, const Options& o, const StageContext& context,
+                   const std::vector<double>* cap = nullptr) {
   const size_t n = m.points.size();
+  const std::vector<Eigen::Vector3d> start = cap ? m.points : std::vector<Eigen::Vector3d>();
   std::vector<int32_t> offset(n + 1, 0), neighbours;
   neighbours.reserve(m.corner.size());
   for (size_t v = 0; v < n; ++v) {
@@ -259,6 +267,11 @@ void smooth_taubin(ClosedMesh& m, const Options& o, const StageContext& context)
         Eigen::Vector3d mean = Eigen::Vector3d::Zero();
         for (int32_t k = b; k < e; ++k) mean += m.points[size_t(neighbours[size_t(k)])];
         moved[v] = m.points[v] + factor * (mean / double(e - b) - m.points[v]);
+        if (cap) {
+          const Eigen::Vector3d shift = moved[v] - start[v];
+          const double length = shift.norm(), limit = (*cap)[v];
+          if (length > limit) moved[v] = start[v] + shift * (limit / length);
+        }
       }
     });
     m.points.swap(moved);
@@ -402,11 +415,222 @@ SurfaceMesh to_surface_mesh(const ClosedMesh& m) {
   return sm;
 }
 
-int64_t count_self_intersections(const SurfaceMesh& sm) {
-  std::vector<std::pair<SurfaceMesh::Face_index, SurfaceMesh::Face_index>> pairs;
+using Face = SurfaceMesh::Face_index;
+using Vertex = SurfaceMesh::Vertex_index;
+using FacePair = std::pair<Face, Face>;
+
+// The intersecting pairs of sm, each as (smaller, larger) face index, sorted: the same list for
+// any thread count.
+std::vector<FacePair> intersecting_pairs(const SurfaceMesh& sm) {
+  std::vector<FacePair> pairs;
   PMP::self_intersections<CGAL::Parallel_if_available_tag>(faces(sm), sm,
                                                           std::back_inserter(pairs));
-  return int64_t(pairs.size());
+  for (auto& [f, g] : pairs)
+    if (g < f) std::swap(f, g);
+  std::sort(pairs.begin(), pairs.end());
+  return pairs;
+}
+
+int64_t count_self_intersections(const SurfaceMesh& sm) {
+  return int64_t(intersecting_pairs(sm).size());
+}
+
+Eigen::Vector3d to_eigen(const Point& p) { return {p.x(), p.y(), p.z()}; }
+
+// Area-weighted normal of a vertex of sm (unit; zero when its faces have no area).
+Eigen::Vector3d vertex_normal(const SurfaceMesh& sm, Vertex v) {
+  Eigen::Vector3d n = Eigen::Vector3d::Zero();
+  for (auto h : CGAL::halfedges_around_target(sm.halfedge(v), sm)) {
+    if (sm.is_border(h)) continue;
+    const Eigen::Vector3d a = to_eigen(sm.point(sm.source(h))), b = to_eigen(sm.point(v)),
+                          c = to_eigen(sm.point(sm.target(sm.next(h))));
+    n += (b - a).cross(c - b);
+  }
+  const double length = n.norm();
+  return length > 0 ? Eigen::Vector3d(n / length) : n;
+}
+
+struct Repair {
+  int64_t pairs = 0;          // intersecting pairs found after remeshing
+  int iterations = 0;         // repair steps taken
+  int64_t vertices_moved = 0; // distinct vertices moved
+  double max_shift = 0;       // mm, the largest displacement of a vertex
+  int64_t collapses = 0;      // folded vertices collapsed into a neighbour
+  bool repaired = false;      // no intersecting pair left
+};
+
+// Local repair of the self-intersections that smoothing and remeshing left (touching vessels:
+// one wall pushed through the facing one). Each step moves the vertices of the intersecting faces
+// (weight 1) and their 1- and 2-rings (weights 1/2, 1/4) inward along their vertex normals by
+// `step` × weight: both walls of a kissing pair retreat into their own vessel, which opens the
+// gap between them (the level set kept that gap outside the vessels). Jacobi update from the
+// sorted pair list, so deterministic. Only the faces around moved vertices and the faces whose
+// boxes overlap theirs are tested again; no other pair can have changed, so an empty list is
+// exact for the whole mesh. No vertex ends farther than `max_shift` from where it was (its
+// displacement is scaled back). Stops when no pair is left or after `max_iterations` steps (then
+// sm is put back as it was and `repaired` is false; the caller falls back).
+Repair repair_self_intersections(SurfaceMesh& sm, std::vector<FacePair> pairs, double step,
+                                 double max_shift, int max_iterations,
+                                 const StageContext& context) {
+  using Box = CGAL::Box_intersection_d::Box_with_info_d<double, 3, uint32_t>;
+  Repair r;
+  r.pairs = int64_t(pairs.size());
+  const size_t nv = sm.number_of_vertices() + sm.number_of_removed_vertices();
+  const size_t nf = sm.number_of_faces() + sm.number_of_removed_faces();
+  std::vector<Eigen::Vector3d> origin(nv);
+  std::vector<char> touched(nv, 0);
+  std::vector<signed char> level(nv, -1);
+  std::vector<char> face_flag(nf, 0);
+  std::vector<Vertex> region, frontier, next;
+  std::vector<Eigen::Vector3d> moved;
+  std::vector<Face> near;
+  std::vector<Box> moved_boxes, all_boxes;
+  auto face_box = [&](Face f) {
+    CGAL::Bbox_3 b;
+    for (auto v : CGAL::vertices_around_face(sm.halfedge(f), sm)) b += sm.point(v).bbox();
+    return Box(b, uint32_t(f));
+  };
+  constexpr double kWeight[] = {1.0, 0.5, 0.25};
+  constexpr double kUmbrella = 0.5;  // Laplacian step: unfolds creases the remeshing folded
+  auto undo = [&] {  // back to the mesh as it was before the repair
+    for (size_t v = 0; v < nv; ++v)
+      if (touched[v]) {
+        const auto& p = origin[v];
+        sm.point(Vertex(uint32_t(v))) = Point(p.x(), p.y(), p.z());
+      }
+  };
+  // Tests again the faces around `seeds` and every face whose box meets one of theirs.
+  auto recheck = [&](const std::vector<Vertex>& seeds) {
+    moved_boxes.clear();
+    for (Vertex v : seeds)
+      for (auto f : CGAL::faces_around_target(sm.halfedge(v), sm))
+        if (f != SurfaceMesh::null_face() && !face_flag[size_t(f)]) {
+          face_flag[size_t(f)] = 1;
+          moved_boxes.push_back(face_box(f));
+        }
+    all_boxes.clear();
+    for (auto f : sm.faces()) all_boxes.push_back(face_box(f));
+    CGAL::box_intersection_d(moved_boxes.begin(), moved_boxes.end(), all_boxes.begin(),
+                             all_boxes.end(), [&](const Box&, const Box& b) {
+                               face_flag[b.info()] = 1;
+                             });
+    near.clear();
+    for (size_t f = 0; f < nf; ++f)
+      if (face_flag[f]) {
+        near.push_back(Face(uint32_t(f)));
+        face_flag[f] = 0;
+      }
+    pairs.clear();
+    PMP::self_intersections<CGAL::Sequential_tag>(near, sm, std::back_inserter(pairs));
+    for (auto& [f, g] : pairs)
+      if (g < f) std::swap(f, g);
+    std::sort(pairs.begin(), pairs.end());
+  };
+  size_t last_count = pairs.size();
+  int stalled = 0;
+  while (!pairs.empty()) {
+    if (r.iterations == max_iterations) {
+      undo();
+      return r;
+    }
+    context.cancel.throw_if_cancelled(kStage);
+    ++r.iterations;
+    // The region: vertices of the intersecting faces, then two rings around them.
+    for (Vertex v : region) level[size_t(v)] = -1;
+    region.clear();
+    frontier.clear();
+    frontier.clear();
+    for (const auto& [f, g] : pairs)
+      for (Face x : {f, g})
+        for (auto v : CGAL::vertices_around_face(sm.halfedge(x), sm))
+          if (level[size_t(v)] < 0) {
+            level[size_t(v)] = 0;
+            frontier.push_back(v);
+          }
+    region = frontier;
+    for (signed char ring = 1; ring <= 2; ++ring) {
+      next.clear();
+      for (Vertex v : frontier)
+        for (auto w : CGAL::vertices_around_target(sm.halfedge(v), sm))
+          if (level[size_t(w)] < 0) {
+            level[size_t(w)] = ring;
+            next.push_back(w);
+          }
+      region.insert(region.end(), next.begin(), next.end());
+      frontier.swap(next);
+    }
+    std::sort(region.begin(), region.end());
+    moved.resize(region.size());
+    for (size_t i = 0; i < region.size(); ++i) {
+      const Vertex v = region[i];
+      const double w = kWeight[size_t(level[size_t(v)])];
+      const Eigen::Vector3d x = to_eigen(sm.point(v));
+      Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+      int valence = 0;
+      for (auto u : CGAL::vertices_around_target(sm.halfedge(v), sm)) {
+        mean += to_eigen(sm.point(u));
+        ++valence;
+      }
+      mean /= double(std::max(valence, 1));
+      moved[i] = x + w * (kUmbrella * (mean - x) - step * vertex_normal(sm, v));
+      const Eigen::Vector3d& o = touched[size_t(v)] ? origin[size_t(v)] : x;
+      const double shift = (moved[i] - o).norm();
+      if (shift > max_shift) moved[i] = o + (moved[i] - o) * (max_shift / shift);
+      r.max_shift = std::max(r.max_shift, std::min(shift, max_shift));
+    }
+    for (size_t i = 0; i < region.size(); ++i) {
+      const Vertex v = region[i];
+      if (!touched[size_t(v)]) {
+        touched[size_t(v)] = 1;
+        origin[size_t(v)] = to_eigen(sm.point(v));
+        ++r.vertices_moved;
+      }
+      sm.point(v) = Point(moved[i].x(), moved[i].y(), moved[i].z());
+    }
+    recheck(region);
+    // Stalled (a fold around one vertex: two faces of its own star overlap, which no smoothing
+    // of the star undoes): collapse that vertex into its nearest neighbour (link condition
+    // checked, so the topology is kept), then test again.
+    stalled = pairs.size() >= last_count ? stalled + 1 : 0;
+    last_count = pairs.size();
+    if (stalled >= 2) {
+      stalled = 0;
+      std::vector<Vertex> seeds;
+      for (const auto& [f, g] : pairs) {
+        if (sm.is_removed(f) || sm.is_removed(g)) continue;
+        Vertex shared = SurfaceMesh::null_vertex();
+        for (auto a : CGAL::vertices_around_face(sm.halfedge(f), sm))
+          for (auto b : CGAL::vertices_around_face(sm.halfedge(g), sm))
+            if (a == b) shared = a;
+        if (shared == SurfaceMesh::null_vertex()) continue;
+        SurfaceMesh::Halfedge_index best;
+        double best_length = std::numeric_limits<double>::infinity();
+        for (auto h : CGAL::halfedges_around_source(sm.halfedge(shared), sm)) {
+          const double length = (to_eigen(sm.point(sm.target(h))) - to_eigen(sm.point(shared)))
+                                    .squaredNorm();
+          if (length < best_length && CGAL::Euler::does_satisfy_link_condition(sm.edge(h), sm)) {
+            best_length = length;
+            best = h;
+          }
+        }
+        if (best == SurfaceMesh::Halfedge_index()) continue;
+        const Point keep = sm.point(sm.target(best));
+        const Vertex survivor = CGAL::Euler::collapse_edge(sm.edge(best), sm);
+        sm.point(survivor) = keep;
+        seeds.push_back(survivor);
+        ++r.collapses;
+      }
+      if (!seeds.empty()) {
+        for (Vertex v : region)
+          if (!sm.is_removed(v)) seeds.push_back(v);
+        recheck(seeds);
+      }
+    }
+    spdlog::trace("conditioning: repair step {}: {} vertices moved, {} faces tested, {} pairs left",
+                  r.iterations, region.size(), near.size(), pairs.size());
+  }
+  r.repaired = true;
+  return r;
 }
 
 using mesh::closest_on_triangle;
@@ -428,13 +652,17 @@ class TriangleTree {
     }
     nodes_.reserve(n / 2 + 1);
     triangles_.resize(n);
+    corners_.resize(n);
     build(soup, 0, int32_t(n));
     items_ = {};
   }
 
   double distance(const Eigen::Vector3d& q) const { return (closest_point(q) - q).norm(); }
 
-  Eigen::Vector3d closest_point(const Eigen::Vector3d& q) const {
+  // With `facing`: only the triangles whose normal n_t has n_t · facing > 0 (the same side of
+  // a thin gap as a vertex with normal `facing`); q itself when there is none.
+  Eigen::Vector3d closest_point(const Eigen::Vector3d& q,
+                                const Eigen::Vector3d* facing = nullptr) const {
     double best = std::numeric_limits<double>::infinity();
     Eigen::Vector3d closest = q;
     std::array<std::pair<int32_t, double>, 96> stack;
@@ -447,6 +675,7 @@ class TriangleTree {
       if (node.count > 0) {
         for (int32_t i = node.first; i < node.first + node.count; ++i) {
           const auto& t = triangles_[size_t(i)];
+          if (facing && (t[1] - t[0]).cross(t[2] - t[0]).dot(*facing) <= 0) continue;
           const Eigen::Vector3d x = closest_on_triangle(q, t[0], t[1], t[2]);
           const double d2 = (x - q).squaredNorm();
           if (d2 < best) {
@@ -469,12 +698,78 @@ class TriangleTree {
     return closest;
   }
 
+  // Distance t in (0, t_max) to the first triangle hit by the ray o + t·d (d a unit vector),
+  // skipping the triangles with `skip` as a corner (the ray's own vertex); t_max when none.
+  // Möller–Trumbore per triangle, slab test per box, nearest box first.
+  double first_hit(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t_max,
+                   int32_t skip) const {
+    const Eigen::Vector3d inv = d.cwiseInverse();
+    double best = t_max;
+    std::array<std::pair<int32_t, double>, 96> stack;
+    int top = 0;
+    double t0 = 0;
+    if (!ray_box(nodes_[0], o, inv, best, t0)) return best;
+    stack[top++] = {0, t0};
+    while (top > 0) {
+      const auto [index, t_near] = stack[--top];
+      if (t_near >= best) continue;
+      const Node& node = nodes_[size_t(index)];
+      if (node.count > 0) {
+        for (int32_t i = node.first; i < node.first + node.count; ++i) {
+          const auto& c = corners_[size_t(i)];
+          if (c[0] == skip || c[1] == skip || c[2] == skip) continue;
+          const auto& t = triangles_[size_t(i)];
+          const Eigen::Vector3d e1 = t[1] - t[0], e2 = t[2] - t[0], p = d.cross(e2);
+          const double det = e1.dot(p);
+          if (std::abs(det) < 1e-20) continue;
+          const double f = 1 / det;
+          const Eigen::Vector3d s = o - t[0];
+          const double u = f * s.dot(p);
+          if (u < 0 || u > 1) continue;
+          const Eigen::Vector3d q = s.cross(e1);
+          const double v = f * d.dot(q);
+          if (v < 0 || u + v > 1) continue;
+          const double hit = f * e2.dot(q);
+          if (hit > 0 && hit < best) best = hit;
+        }
+        continue;
+      }
+      const int32_t l = index + 1, r = node.first;
+      double tl = 0, tr = 0;
+      const bool hl = ray_box(nodes_[size_t(l)], o, inv, best, tl);
+      const bool hr = ray_box(nodes_[size_t(r)], o, inv, best, tr);
+      if (hl && hr && tl < tr) {
+        stack[top++] = {r, tr};
+        stack[top++] = {l, tl};
+      } else {
+        if (hl) stack[top++] = {l, tl};
+        if (hr) stack[top++] = {r, tr};
+      }
+    }
+    return best;
+  }
+
  private:
   struct Node {
     Eigen::Vector3d lo, hi;
     int32_t first = 0;  // leaf: first triangle; inner node: right child (left is the next node)
     int32_t count = 0;  // triangles in a leaf; 0 for an inner node
   };
+
+  // Slab test of the segment o + t·d, t in [0, t_max]; t_near: where it enters the box.
+  static bool ray_box(const Node& n, const Eigen::Vector3d& o, const Eigen::Vector3d& inv,
+                      double t_max, double& t_near) {
+    double t0 = 0, t1 = t_max;
+    for (int k = 0; k < 3; ++k) {
+      double a = (n.lo[k] - o[k]) * inv[k], b = (n.hi[k] - o[k]) * inv[k];
+      if (a > b) std::swap(a, b);
+      if (a > t0) t0 = a;  // NaN (o on a slab of a flat axis) compares false: kept
+      if (b < t1) t1 = b;
+      if (t0 > t1) return false;
+    }
+    t_near = t0;
+    return true;
+  }
 
   static double box_distance(const Node& n, const Eigen::Vector3d& q) {
     return (n.lo - q).cwiseMax(q - n.hi).cwiseMax(0.0).squaredNorm();
@@ -493,6 +788,7 @@ class TriangleTree {
         for (int c = 0; c < 3; ++c) {
           const Eigen::Vector3d& p = soup.points[size_t(f[size_t(c)])];
           triangles_[size_t(i)][size_t(c)] = p;
+          corners_[size_t(i)][size_t(c)] = f[size_t(c)];
           lo = lo.cwiseMin(p);
           hi = hi.cwiseMax(p);
         }
@@ -530,8 +826,64 @@ class TriangleTree {
   };
   std::vector<Item> items_;
   std::vector<std::array<Eigen::Vector3d, 3>> triangles_;
+  std::vector<std::array<int32_t, 3>> corners_;  // the soup's vertex indices, tree order
   std::vector<Node> nodes_;
 };
+
+// The projection step of the isotropic remeshing: a vertex goes to the closest point of the
+// remeshing input among the triangles that face the same way as the vertex (its area-weighted
+// normal on the mesh being remeshed). CGAL's own projection takes the closest point of any
+// triangle; across a gap narrower than the relaxation's tangential moves (kissing vessels) that
+// is often the facing wall, and the vertex jumps over (AVM.nii.gz: 1257 intersecting pairs after
+// remeshing the unsmoothed isosurface). Serial, in CGAL's vertex order: deterministic.
+struct SideProjection {
+  const SurfaceMesh* mesh;
+  const TriangleTree* tree;
+  Point operator()(SurfaceMesh::Vertex_index v) const {
+    const Eigen::Vector3d p = to_eigen(mesh->point(v)), n = vertex_normal(*mesh, v);
+    const Eigen::Vector3d c = n.squaredNorm() > 0 ? tree->closest_point(p, &n)
+                                                  : tree->closest_point(p);
+    return {c.x(), c.y(), c.z()};
+  }
+};
+
+// Signed volume enclosed by the live faces of m (positive: normals point outward).
+double enclosed_volume(const ClosedMesh& m) {
+  double volume = 0;
+  for (size_t f = 0; f < m.face_alive.size(); ++f)
+    if (m.face_alive[f])
+      volume += m.points[size_t(m.corner[3 * f])].dot(
+          m.points[size_t(m.corner[3 * f + 1])].cross(m.points[size_t(m.corner[3 * f + 2])]));
+  return volume / 6;
+}
+
+// Clearance of each vertex of m (the input, before smoothing): the distance along its outward
+// area-weighted normal to the first other triangle of the input (`tree`, the same surface),
+// capped at t_max; t_max where nothing is hit. Between kissing vessels this is the width of the
+// gap to the facing wall. `outward` = ±1 orients the normals. Per-vertex, so thread-count
+// independent.
+std::vector<double> vertex_clearance(const ClosedMesh& m, const TriangleTree& tree, double t_max,
+                                     double outward) {
+  const size_t n = m.points.size();
+  std::vector<Eigen::Vector3d> normal(n, Eigen::Vector3d::Zero());
+  for (size_t f = 0; f < m.face_alive.size(); ++f) {
+    if (!m.face_alive[f]) continue;
+    const int32_t* v = &m.corner[3 * f];
+    const Eigen::Vector3d c = (m.points[size_t(v[1])] - m.points[size_t(v[0])])
+                                  .cross(m.points[size_t(v[2])] - m.points[size_t(v[0])]);
+    for (int k = 0; k < 3; ++k) normal[size_t(v[k])] += c;
+  }
+  std::vector<double> clearance(n, t_max);
+  tbb::parallel_for(tbb::blocked_range<size_t>(0, n, 1024), [&](const auto& range) {
+    for (size_t v = range.begin(); v != range.end(); ++v) {
+      const double length = normal[v].norm();
+      if (m.outgoing[v] < 0 || !(length > 0)) continue;
+      clearance[v] =
+          tree.first_hit(m.points[v], normal[v] * (outward / length), t_max, int32_t(v));
+    }
+  });
+  return clearance;
+}
 
 // Distances between the output and the input, sampled more sparsely than mesh::distance (which
 // samples each triangle k×k times, ~2.5M queries on paper-scale, ~5 CPU s):
@@ -545,9 +897,13 @@ struct Distances {
   double to_max = 0, to_mean = 0, from_max = 0;
 };
 
-Distances sampled_distances(const PolygonSoup& out, const PolygonSoup& in) {
-  std::optional<TriangleTree> out_tree, in_tree;
-  tbb::parallel_invoke([&] { out_tree.emplace(out); }, [&] { in_tree.emplace(in); });
+// `in_tree`: the input's tree when already built (for the clearances), else built here.
+Distances sampled_distances(const PolygonSoup& out, const PolygonSoup& in,
+                            const TriangleTree* in_tree_built) {
+  std::optional<TriangleTree> out_tree, in_tree_own;
+  if (in_tree_built) out_tree.emplace(out);
+  else tbb::parallel_invoke([&] { out_tree.emplace(out); }, [&] { in_tree_own.emplace(in); });
+  const TriangleTree* in_tree = in_tree_built ? in_tree_built : &*in_tree_own;
   struct Partial {
     double max = 0, weighted = 0, weight = 0;
   };
@@ -604,6 +960,14 @@ void validate_options(const Options& o) {
     throw InvalidInput(kStage, "remeshing_iterations must be in [1, 100]");
   if (o.relaxation_steps < 0 || o.relaxation_steps > 100)
     throw InvalidInput(kStage, "relaxation_steps must be in [0, 100]");
+  if (!(o.clearance_fraction >= 0 && o.clearance_fraction <= 1))
+    throw InvalidInput(kStage, "clearance_fraction must be in [0, 1]");
+  if (o.repair_iterations < 0 || o.repair_iterations > 1000)
+    throw InvalidInput(kStage, "repair_iterations must be in [0, 1000]");
+  if (!(o.repair_step > 0 && o.repair_step <= 1))
+    throw InvalidInput(kStage, "repair_step must be in (0, 1] (a fraction of the target)");
+  if (!(o.repair_max_shift > 0 && o.repair_max_shift <= 5))
+    throw InvalidInput(kStage, "repair_max_shift must be in (0, 5] (a multiple of the target)");
   if (!(o.collapse_below >= 0 && o.collapse_below <= 0.8))
     throw InvalidInput(kStage, "collapse_below must be in [0, 0.8] (a fraction of the target)");
 }
@@ -694,13 +1058,29 @@ Result run_in_arena(const PolygonSoup& surface, const Options& options,
   static constexpr Attempt kAttempts[] = {{true, true, "none"},
                                           {false, true, "remeshed without smoothing"},
                                           {false, false, "input kept (no smoothing, no remeshing)"}};
+  // The input's triangle tree: clearances before smoothing, distances at the end.
+  const double outward = enclosed_volume(m) >= 0 ? 1.0 : -1.0;
+  std::optional<TriangleTree> in_tree;
+  std::vector<double> cap;
+  if (options.smoothing_iterations > 0 && options.clearance_fraction > 0) {
+    const auto t = Clock::now();
+    in_tree.emplace(input);
+    const double look_up = 2 * s.target_edge_length;
+    cap = vertex_clearance(m, *in_tree, look_up, outward);
+    for (double& c : cap) {
+      if (c < look_up) ++s.clearance_limited_vertices;
+      c = c < look_up ? options.clearance_fraction * c : std::numeric_limits<double>::infinity();
+    }
+    s.seconds_clearance = since(t);
+    cpu_mark("clearance");
+  }
   SurfaceMesh sm;
   for (size_t attempt = 0;; ++attempt) {
     const Attempt& plan = kAttempts[attempt];
     if (attempt > 0) m = build_closed_mesh(input, defects);
-    // 1. Taubin smoothing [17].
+    // 1. Taubin smoothing [17], each vertex within its clearance cap.
     auto t = Clock::now();
-    if (plan.smooth) smooth_taubin(m, options, context);
+    if (plan.smooth) smooth_taubin(m, options, context, cap.empty() ? nullptr : &cap);
     s.seconds_smoothing += since(t);
     cpu_mark("smoothing");
 
@@ -720,11 +1100,14 @@ Result run_in_arena(const PolygonSoup& surface, const Options& options,
     sm = to_surface_mesh(m);
     m = ClosedMesh();
     if (plan.remesh) {
+      // Projection onto the remeshing input, on the side a vertex faces (see SideProjection).
+      const TriangleTree surface_tree(to_soup(sm));
       PMP::isotropic_remeshing(faces(sm), s.target_edge_length, sm,
                                PMP::parameters::number_of_iterations(
                                    unsigned(options.remeshing_iterations))
                                    .number_of_relaxation_steps(unsigned(options.relaxation_steps))
-                                   .protect_constraints(false));
+                                   .protect_constraints(false)
+                                   .projection_functor(SideProjection{&sm, &surface_tree}));
       sm.collect_garbage();
     }
     s.seconds_remeshing += since(t);
@@ -741,7 +1124,29 @@ Result run_in_arena(const PolygonSoup& surface, const Options& options,
       break;
     }
     // Only an output with intersecting pairs needs the input's count to compare against.
-    s.self_intersections_out = count_self_intersections(sm);
+    {
+      std::vector<FacePair> pairs = intersecting_pairs(sm);
+      s.self_intersections_out = int64_t(pairs.size());
+      if (!pairs.empty() && options.repair_iterations > 0) {
+        const auto tr = Clock::now();
+        const Repair r = repair_self_intersections(
+            sm, std::move(pairs), outward * options.repair_step * s.target_edge_length,
+            options.repair_max_shift * s.target_edge_length, options.repair_iterations, context);
+        s.repair_pairs = r.pairs;
+        s.repair_iterations = r.iterations;
+        s.repair_vertices_moved = r.vertices_moved;
+        s.repair_max_shift = r.max_shift;
+        s.seconds_repair += since(tr);
+        if (r.collapses > 0) sm.collect_garbage();
+        if (r.repaired) s.self_intersections_out = 0;
+        else if (r.collapses > 0) s.self_intersections_out = count_self_intersections(sm);
+        spdlog::log(r.repaired ? spdlog::level::debug : spdlog::level::warn,
+                    "conditioning: {} intersecting pairs after remeshing {} in {} steps "
+                    "({} vertices moved, at most {:.3f} mm; {} folded vertices collapsed)",
+                    r.pairs, r.repaired ? "repaired" : "not repaired", r.iterations,
+                    r.vertices_moved, r.max_shift, r.collapses);
+      }
+    }
     if (s.self_intersections_out == 0) break;
     if (s.self_intersections_in < 0) {
       ClosedMeshDefects unused;
@@ -763,7 +1168,7 @@ Result run_in_arena(const PolygonSoup& surface, const Options& options,
   context.cancel.throw_if_cancelled(kStage);
   context.progress(0.85, "distance to input");
   const auto t = Clock::now();
-  const Distances d = sampled_distances(out, input);
+  const Distances d = sampled_distances(out, input, in_tree ? &*in_tree : nullptr);
   s.hausdorff_to_input = d.to_max;
   s.hausdorff_from_input = d.from_max;
   s.hausdorff = std::max(d.to_max, d.from_max);
@@ -880,6 +1285,13 @@ nlohmann::json to_json(const Stats& s) {
           {"seconds_self_intersections", s.seconds_self_intersections},
           {"seconds_distance", s.seconds_distance},
           {"short_edges_collapsed", s.short_edges_collapsed},
+          {"clearance_limited_vertices", s.clearance_limited_vertices},
+          {"repair_pairs", s.repair_pairs},
+          {"repair_iterations", s.repair_iterations},
+          {"repair_vertices_moved", s.repair_vertices_moved},
+          {"repair_max_shift", s.repair_max_shift},
+          {"seconds_clearance", s.seconds_clearance},
+          {"seconds_repair", s.seconds_repair},
           {"fallback", s.fallback},
           {"seconds", s.seconds}};
 }

@@ -9,6 +9,18 @@
 //   3. Isotropic remeshing (Botsch & Kobbelt 2004, CGAL::Polygon_mesh_processing::
 //      isotropic_remeshing): split long / collapse short edges, flip to valence 6, tangential
 //      relaxation with projection back onto the smoothed surface, to `target_edge_length`.
+//      Touching vessels (walls a fraction of a voxel apart, AVM.nii.gz, aorta.mha):
+//      - smoothing is clearance-limited: before it, each vertex casts a ray along its outward
+//        normal; a hit on the facing wall within 2 × target caps the vertex's total displacement
+//        at clearance_fraction × that distance, so facing walls cannot meet;
+//      - the remeshing projects a vertex onto the closest point of the triangles that face its
+//        own way (not onto the facing wall, which CGAL's closest point often is);
+//      - pairs still intersecting after remeshing are repaired locally: their vertices and two
+//        rings around them take Laplacian + inward steps (repair_step × target, at most
+//        repair_max_shift × target from where they were), a vertex whose own star stays folded
+//        is collapsed into its nearest neighbour (link condition), and only faces near the moved
+//        ones are tested again, until none is left (else the fallbacks below).
+//      All Jacobi or serial in a fixed order: the result does not depend on the thread count.
 //   4. Checks: closed, 2-manifold, one component, genus 0 (mesh::report), and no more
 //      self-intersecting triangle pairs than the input had (the output is counted; the input
 //      only when the output has any). Distances to the input (vertex/centroid samples).
@@ -40,6 +52,14 @@ struct Options {
   int remeshing_iterations = 2;    // isotropic remeshing rounds (split, collapse, flip, relax)
   int relaxation_steps = 3;        // tangential relaxation steps per round
   bool check_self_intersections = true;  // count intersecting pairs of the output (and input)
+  // Clearance-limited smoothing: a vertex moves at most this × its clearance (distance along its
+  // outward normal to the facing wall, looked up to 2 × target); 0 = off (plain Taubin).
+  double clearance_fraction = 0.4;
+  // Local repair of the intersecting pairs left after remeshing: at most this many inward steps
+  // of repair_step × target, no vertex moved more than repair_max_shift × target; 0 = off.
+  int repair_iterations = 40;
+  double repair_step = 0.05;
+  double repair_max_shift = 0.5;
 };
 
 struct Stats {
@@ -60,9 +80,15 @@ struct Stats {
   int64_t self_intersections_in = -1;   // -1 when not counted (not needed: the output has none)
   int64_t self_intersections_out = -1;
   int64_t short_edges_collapsed = 0;    // by the pre-pass
+  int64_t clearance_limited_vertices = 0;  // input vertices with a clearance below the look-up
+  int64_t repair_pairs = 0;             // intersecting pairs found after remeshing (then repaired)
+  int repair_iterations = 0;            // repair steps taken
+  int64_t repair_vertices_moved = 0;
+  double repair_max_shift = 0;          // mm, largest displacement of a vertex by the repair
   double seconds_smoothing = 0, seconds_collapse = 0, seconds_remeshing = 0;
   double seconds_checks = 0;       // topology, self-intersections and distance together
   double seconds_self_intersections = 0, seconds_distance = 0;
+  double seconds_clearance = 0, seconds_repair = 0;
   double seconds = 0;
 };
 
