@@ -14,6 +14,7 @@
 #include <chrono>
 #include <cmath>
 #include <functional>
+#include <limits>
 #include <numbers>
 #include <set>
 
@@ -495,6 +496,81 @@ TEST(Tubes, RotationLowersItsObjectiveAtTransitions) {
         << "seed " << seed << ": the squared deviation drops where the counts change";
     expect_cylinder(tube, result);
     EXPECT_EQ(faces_facing_inward(result.mesh, spec.shape), 0);
+  }
+}
+
+// Uneven interface samples at an oblique cut, and a bend with two transitions: the rotation moves a
+// ring as a whole and leaves the shear between rings whose samples do not line up; the tangential
+// relaxation moves each inner sample alone along its ring and straightens it. Both figures are
+// asserted, so the test fails if the relaxation is lost or stops helping.
+TEST(Tubes, TangentialRelaxationStraightensUnevenJunctionSamples) {
+  struct Case {
+    const char* name;
+    TubeSpec spec;
+    double bound;  // mean |angle − 90°| the relaxed mesh stays below and rotation alone does not
+  };
+  std::vector<Case> cases;
+  {
+    constexpr double tilt = 0.8;
+    // The left cut is oblique (z = a·(1 − s)²·cos θ near it) and the samples are uneven: the rings
+    // become perpendicular to the axis within the first ring spacing, so the arc-length spacing
+    // copied from the interface is sheared against it.
+    Case c{"oblique 16 → 20", {}, 4.5};  // rotation alone: 4.62°, relaxed 4.35°
+    c.spec.shape = straight(2, 8);
+    c.spec.shape.radial = [tilt](double s, double t) {
+      return Vector3d(std::cos(t), std::sin(t), tilt * (1 - s) * (1 - s) * std::cos(t) / 2);
+    };
+    c.spec.along = 24;
+    c.spec.n_l = 16;
+    c.spec.n_r = 20;
+    c.spec.sample_jitter = 0.3;
+    cases.push_back(c);
+  }
+  {
+    Case c{"bent 12 → 30", {}, 3.9};  // rotation alone: 4.08°, relaxed 3.76°
+    c.spec.shape = bent(2, 10, kPi / 2);
+    c.spec.along = 48;
+    c.spec.around = 40;
+    c.spec.n_l = 12;
+    c.spec.n_r = 30;
+    c.spec.sample_jitter = 0.3;
+    cases.push_back(c);
+  }
+  for (const auto& c : cases) {
+    const Tube tube = make_tube(c.spec);
+    Options options;
+    options.target_edge_length = 1;
+    options.anisotropy = 2;
+    options.tangential_relaxation = false;
+    const TubeMesh rotated = mesh_tube(tube, options);
+    options.tangential_relaxation = true;
+    const TubeMesh relaxed = mesh_tube(tube, options);
+    std::printf("[ %s ] rotation only %s\n", c.name, to_json(rotated.stats).dump().c_str());
+    std::printf("[ %s ] relaxed %s\n", c.name, to_json(relaxed.stats).dump().c_str());
+    EXPECT_GE(rotated.stats.angle_deviation_after, c.bound) << c.name;
+    EXPECT_LT(relaxed.stats.angle_deviation_after, c.bound) << c.name;
+    EXPECT_NEAR(relaxed.stats.angle_deviation_rotated, rotated.stats.angle_deviation_after, 1e-12)
+        << c.name << ": the relaxation starts from the rotated rings";
+    EXPECT_LT(relaxed.stats.angle_rms_after, 0.92 * rotated.stats.angle_rms_after)
+        << c.name << ": the relaxation's objective drops by more than 8 %";
+    EXPECT_FALSE(relaxed.stats.relaxation_undone) << c.name;
+    EXPECT_EQ(relaxed.stats.inverted_faces, 0) << c.name;
+    EXPECT_EQ(relaxed.stats.self_intersections, 0) << c.name;
+    EXPECT_EQ(relaxed.stats.quads, rotated.stats.quads) << c.name << ": same connectivity";
+    expect_cylinder(tube, relaxed);
+    EXPECT_EQ(faces_facing_inward(relaxed.mesh, c.spec.shape), 0) << c.name;
+    // The samples stay on the tube's surface (chords of its rings lie inside it, vertices on it).
+    const int fixed = c.spec.n_l + c.spec.n_r;
+    for (int v = fixed; v < static_cast<int>(relaxed.mesh.n_vertices()); ++v) {
+      const Vector3d p = point(relaxed.mesh, PolyMesh::VertexHandle(v));
+      double best = std::hypot(p.x(), p.y());  // oblique: the cylinder about the z axis
+      if (c.spec.n_r == 30) {
+        best = std::numeric_limits<double>::infinity();
+        for (int k = 0; k <= 400; ++k)
+          best = std::min(best, (p - c.spec.shape.centre(k / 400.0)).norm());
+      }
+      EXPECT_NEAR(best, c.spec.shape.radius, 0.05) << c.name << ": inner vertex " << v;
+    }
   }
 }
 

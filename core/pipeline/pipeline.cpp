@@ -658,28 +658,33 @@ nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<i
   int64_t isotropic = 0;
   for (size_t t = 0; t < meshed.size(); ++t) {
     const auto& in = inputs[t];
-    // A tube mesh with an inverted quad (a bend much sharper than the ring spacing, a wall pinched
-    // by a touching vessel) is not handed on. It is meshed again with rings e_target apart
-    // (anisotropy 1), which follows a sharp bend; if that inverts too, the tube keeps its
-    // conditioned triangles, and the stats name it.
+    // A tube mesh with an inverted quad or faces that cross each other (a bend much sharper than
+    // the ring spacing, a wall pinched by a touching vessel) is not handed on. It is meshed again
+    // with rings e_target apart (anisotropy 1), which follows a sharp bend; if that is unusable
+    // too, the tube keeps its conditioned triangles, and the stats name it.
     auto check = mesh::report(mesh::to_soup(meshed[t].mesh), nullptr, {false});
-    if ((check.inverted_faces > 0 || check.degenerate_faces > 0) && o.anisotropy > 1) {
+    const auto unusable = [](const mesh::Report& r, const tubes::TubeStats& st) {
+      return r.inverted_faces > 0 || r.degenerate_faces > 0 || st.self_intersections > 0;
+    };
+    if (unusable(check, meshed[t].stats) && o.anisotropy > 1) {
       tubes::Options isotropic_options = o;
       isotropic_options.anisotropy = 1;
       auto again = tubes::mesh_tube(in, isotropic_options, ctx);
       const auto again_check = mesh::report(mesh::to_soup(again.mesh), nullptr, {false});
-      if (again_check.inverted_faces == 0 && again_check.degenerate_faces == 0) {
+      if (!unusable(again_check, again.stats)) {
         meshed[t] = std::move(again);
         check = again_check;
         ++isotropic;
       }
     }
-    if (check.inverted_faces > 0 || check.degenerate_faces > 0) {
-      spdlog::warn("tubes: tube segment {} has {} inverted and {} degenerate faces; kept as "
-                   "triangles", segment_of[t], check.inverted_faces, check.degenerate_faces);
+    if (unusable(check, meshed[t].stats)) {
+      spdlog::warn("tubes: tube segment {} has {} inverted, {} degenerate and {} crossing faces; "
+                   "kept as triangles", segment_of[t], check.inverted_faces,
+                   check.degenerate_faces, meshed[t].stats.self_intersections);
       kept_list.push_back({{"segment", segment_of[t]},
                            {"inverted_faces", check.inverted_faces},
-                           {"degenerate_faces", check.degenerate_faces}});
+                           {"degenerate_faces", check.degenerate_faces},
+                           {"self_intersecting_pairs", meshed[t].stats.self_intersections}});
       try {
         s.pieces.push_back(triangles_tube_piece(seg, segment_of[t], in, maps[t], sample_ids[t],
                                                 conformed[t]));

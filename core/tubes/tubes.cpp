@@ -4,6 +4,8 @@
 
 #include "angiomesh/tubes/bresenham.h"
 #include "angiomesh/tubes/harmonic.h"
+#include "angiomesh/mesh/io.h"
+#include "angiomesh/mesh/report.h"
 #include "angiomesh/util/error.h"
 
 #include <spdlog/spdlog.h>
@@ -34,6 +36,10 @@ constexpr int kFieldLevels = 32;   // levels whose contours measure the distance
 constexpr int kSweeps = 4;         // Gauss-Seidel sweeps of the rotation optimisation
 constexpr int kSearchSamples = 6;  // samples on each side of the current rotation
 constexpr int kGoldenSteps = 20;   // golden-section refinements after the sampled search
+constexpr int kRelaxSweeps = 4;    // Gauss-Seidel sweeps of the tangential relaxation
+constexpr int kRelaxSamples = 8;   // samples over a ring sample's free interval
+constexpr int kRelaxGolden = 12;   // golden-section refinements after them
+constexpr double kRelaxGap = 0.3;  // least gap kept between ring neighbours, of an even spacing
 constexpr int kMaxRings = 100000;
 
 template <typename... Args>
@@ -209,7 +215,8 @@ struct Ring {
   int count = 0;                 // samples
   bool fixed = false;            // interface rings do not move
   std::vector<Vector3d> points;  // samples in ring order
-  std::vector<double> spacing;   // u of sample i relative to sample 0 (spacing[0] = 0)
+  std::vector<double> spacing;   // u of sample i relative to `phase` (0 for sample 0 until the
+                                 // tangential relaxation), increasing, within one turn
   double phase = 0;              // u of sample 0 on `curve`
   std::vector<int32_t> vertex;   // output vertex of each sample
 };
@@ -246,12 +253,44 @@ class TubeMesher {
     connect_rings();         // Bresenham connection: quads, triangles at transitions
     std::tie(stats_.angle_deviation_before, stats_.angle_rms_before) = angle_deviation();
     context_.progress(0.7, "rotation");
+    std::vector<Ring> rotated;  // the rings before the relaxation
     if (options_.rotation_optimisation) {
       optimise_rotation();  // one rotation per inner ring, interface rings fixed
+      std::tie(stats_.angle_deviation_rotated, std::ignore) = angle_deviation();
+      if (options_.tangential_relaxation) {
+        rotated = rings_;
+        relax_spacing();  // each inner sample alone along its ring
+      }
+    } else {
+      stats_.angle_deviation_rotated = stats_.angle_deviation_before;
     }
     std::tie(stats_.angle_deviation_after, stats_.angle_rms_after) = angle_deviation();
     TubeMesh result;
     result.mesh = build_mesh();
+    check_output(result.mesh);
+    // The relaxation only moves samples along their rings and penalises folds, but two faces of
+    // the tube may still cross. Its result is kept when it has no more inverted faces and no more
+    // self-intersections than the rotated rings, and it crosses itself only where the rotated
+    // rings (with no inverted face) would have been used anyway: a tube whose rotated mesh is
+    // inverted, which the caller rejects, is never turned into one that passes an inverted-face
+    // check while crossing itself.
+    if (!rotated.empty() && (stats_.inverted_faces > 0 || stats_.self_intersections > 0)) {
+      std::swap(rings_, rotated);
+      PolyMesh other = build_mesh();
+      const TubeStats relaxed = stats_;
+      check_output(other);
+      const bool keep = relaxed.inverted_faces <= stats_.inverted_faces &&
+                        relaxed.self_intersections <= stats_.self_intersections &&
+                        (relaxed.self_intersections == 0 || stats_.inverted_faces == 0);
+      if (keep) {
+        std::swap(rings_, rotated);
+        stats_ = relaxed;
+      } else {
+        result.mesh = std::move(other);
+        std::tie(stats_.angle_deviation_after, stats_.angle_rms_after) = angle_deviation();
+        stats_.relaxation_undone = true;
+      }
+    }
     stats_.seconds = since(start);
     result.stats = stats_;
     context_.progress(1, "tube");
@@ -423,6 +462,13 @@ class TubeMesher {
     for (size_t i = right.size() - 1; i > 0; --i) reversed.push_back(right[i]);
     right_curve_ = ClosedPolyline(reversed);
     for (double& u : right_u_) u = wrap(-u);
+  }
+
+  // Inverted faces and self-intersections of the output (mesh::report; the tube alone).
+  void check_output(const PolyMesh& mesh) {
+    const auto report = mesh::report(mesh::to_soup(mesh), nullptr, {true});
+    stats_.inverted_faces = report.inverted_faces;
+    stats_.self_intersections = report.self_intersections;
   }
 
   // --- Steps ---------------------------------------------------------------------------------
@@ -697,6 +743,109 @@ class TubeMesher {
     }
   }
 
+  // The faces (gap, index) at each sample of ring k.
+  std::vector<std::vector<std::pair<int, int>>> faces_at(int k) const {
+    std::vector<std::vector<std::pair<int, int>>> at(rings_[k].count);
+    for (int g : {k - 1, k}) {
+      for (size_t f = 0; f < gaps_[g].size(); ++f) {
+        const Face& face = gaps_[g][f];
+        for (int c = 0; c < face.size; ++c) {
+          if (face.corner[c].ring == k) at[face.corner[c].index].emplace_back(g, f);
+        }
+      }
+    }
+    return at;
+  }
+
+  // Σ (angle − 90°)² over the quads at one sample (quad_energy, fold penalty included), plus the
+  // fold penalty for each triangle there whose normal turned against (or collapsed to below 5 %
+  // of) its normal before the relaxation.
+  double sample_energy(const std::vector<std::pair<int, int>>& faces) const {
+    constexpr double kFoldPenalty = 10;
+    double sum = 0;
+    for (const auto& [g, f] : faces) {
+      const Face& face = gaps_[g][f];
+      const auto p = corners(face);
+      if (face.size == 4) {
+        sum += quad_energy(p);
+      } else {
+        const Vector3d n = (p[1] - p[0]).cross(p[2] - p[0]);
+        const Vector3d& n0 = triangle_normal_[g][f];
+        if (n.dot(n0) <= 0.05 * n0.squaredNorm()) sum += kFoldPenalty;
+      }
+    }
+    return sum;
+  }
+
+  // Tangential relaxation (added to the paper's rotation, which moves a ring's samples as one):
+  // Gauss-Seidel over the samples of the inner rings, each moving alone along its ring curve
+  // (so it stays on the iso-contour) to the position that minimises the squared angle deviation of
+  // the quads at it; it keeps its order on the ring, at least kRelaxGap of an even spacing from
+  // its neighbours. Sampled search over that interval, refined by golden section; a sample only
+  // moves when its energy drops, so the objective never rises. This straightens the shear that
+  // the rotation leaves where a ring's neighbours are spaced unevenly: next to an interface
+  // (junction samples are not evenly spaced), at transitions, and between rings whose contours
+  // are not parallel.
+  void relax_spacing() {
+    const int n = stats_.rings;
+    triangle_normal_.assign(n - 1, {});
+    for (int g = 0; g + 1 < n; ++g) {
+      triangle_normal_[g].resize(gaps_[g].size(), Vector3d::Zero());
+      for (size_t f = 0; f < gaps_[g].size(); ++f) {
+        if (gaps_[g][f].size != 3) continue;
+        const auto p = corners(gaps_[g][f]);
+        triangle_normal_[g][f] = (p[1] - p[0]).cross(p[2] - p[0]);
+      }
+    }
+    std::vector<std::vector<std::vector<std::pair<int, int>>>> at(n);
+    for (int k = 1; k + 1 < n; ++k) at[k] = faces_at(k);
+    constexpr double kInvPhi = 0.6180339887498949;
+    for (int sweep = 0; sweep < kRelaxSweeps; ++sweep) {
+      context_.cancel.throw_if_cancelled(kStage);
+      for (int k = 1; k + 1 < n; ++k) {
+        Ring& ring = rings_[k];
+        const int m = ring.count;
+        const double gap = kRelaxGap / m;
+        for (int i = 0; i < m; ++i) {
+          const double current = ring.spacing[i];
+          const double before = i > 0 ? ring.spacing[i - 1] : ring.spacing[m - 1] - 1;
+          const double after = i + 1 < m ? ring.spacing[i + 1] : ring.spacing[0] + 1;
+          const double lo = std::min(current, before + gap);
+          const double hi = std::max(current, after - gap);
+          if (!(hi > lo)) continue;
+          auto energy = [&](double u) {
+            ring.spacing[i] = u;
+            ring.points[i] = ring.curve.at(ring.phase + u);
+            return sample_energy(at[k][i]);
+          };
+          double best_u = current, best = energy(current);
+          const double step = (hi - lo) / kRelaxSamples;
+          for (int j = 0; j <= kRelaxSamples; ++j) {
+            const double u = lo + j * step;
+            const double e = energy(u);
+            if (e < best) best = e, best_u = u;
+          }
+          double a = std::max(lo, best_u - step), b = std::min(hi, best_u + step);
+          double c = b - kInvPhi * (b - a), d = a + kInvPhi * (b - a);
+          double ec = energy(c), ed = energy(d);
+          for (int it = 0; it < kRelaxGolden; ++it) {
+            if (ec < ed) {
+              b = d, d = c, ed = ec;
+              c = b - kInvPhi * (b - a);
+              ec = energy(c);
+            } else {
+              a = c, c = d, ec = ed;
+              d = a + kInvPhi * (b - a);
+              ed = energy(d);
+            }
+          }
+          if (std::min(ec, ed) < best) best_u = ec < ed ? c : d;
+          energy(best_u);
+        }
+      }
+    }
+  }
+
   PolyMesh build_mesh() const {
     PolyMesh out;
     std::vector<PolyMesh::VertexHandle> handles;
@@ -744,6 +893,7 @@ class TubeMesher {
   std::vector<double> level_, distance_;
   std::vector<Ring> rings_;
   std::vector<std::vector<Face>> gaps_;
+  std::vector<std::vector<Vector3d>> triangle_normal_;  // per gap and face, before the relaxation
 };
 
 }  // namespace
@@ -791,6 +941,7 @@ nlohmann::json to_json(const TubeStats& stats) {
           {"quads", stats.quads},
           {"triangles", stats.triangles},
           {"angle_deviation_before", stats.angle_deviation_before},
+          {"angle_deviation_rotated", stats.angle_deviation_rotated},
           {"angle_deviation_after", stats.angle_deviation_after},
           {"angle_rms_before", stats.angle_rms_before},
           {"angle_rms_after", stats.angle_rms_after},
@@ -799,7 +950,10 @@ nlohmann::json to_json(const TubeStats& stats) {
           {"intrinsic_flips", stats.intrinsic_flips},
           {"negative_weights", stats.negative_weights},
           {"clamped_laplacian", stats.clamped_laplacian},
-          {"extra_loops", stats.extra_loops}};
+          {"extra_loops", stats.extra_loops},
+          {"inverted_faces", stats.inverted_faces},
+          {"self_intersections", stats.self_intersections},
+          {"relaxation_undone", stats.relaxation_undone}};
 }
 
 }  // namespace angiomesh::tubes

@@ -34,6 +34,9 @@ struct Options {
   double target_edge_length = 1;     // e_target, mm (> 0)
   double anisotropy = 3;             // s: rings are s·e_target apart along the tube; 1 isotropic
   bool rotation_optimisation = true; // rotate inner rings to bring quad angles closest to 90°
+  bool tangential_relaxation = true; // then move each inner ring sample alone along its ring to
+                                     // bring its quads' angles closer to 90° (only with the
+                                     // rotation; see tubes.cpp relax_spacing)
 };
 
 struct TubeStats {
@@ -41,7 +44,8 @@ struct TubeStats {
   int transitions = 0;               // t
   int64_t quads = 0, triangles = 0;
   double angle_deviation_before = 0; // mean |quad angle − 90°| before the rotation, degrees
-  double angle_deviation_after = 0;  // … and after
+  double angle_deviation_after = 0;  // … and after the whole optimisation
+  double angle_deviation_rotated = 0;  // … after the rotation alone, before the relaxation
   double seconds = 0;
   // Added with the implementation:
   double angle_rms_before = 0;       // sqrt(mean (quad angle − 90°)²), degrees: the rotation's
@@ -51,6 +55,13 @@ struct TubeStats {
   int64_t intrinsic_flips = 0;       // edge flips to the intrinsic Delaunay triangulation
   bool clamped_laplacian = false;    // fell back to clamped cotangent weights (harmonic.h)
   int extra_loops = 0;               // contractible contour loops left out at ring levels
+  // The output checked alone (mesh::report): quads with a corner scaled Jacobian <= 0, and pairs
+  // of its (fan-triangulated) faces that cross. Either > 0 means the tube mesh is not usable as
+  // it is (a bend sharper than the ring spacing, a flattened vessel whose walls nearly touch).
+  int64_t inverted_faces = 0;
+  int64_t self_intersections = 0;
+  bool relaxation_undone = false;    // the tangential relaxation made more such defects: the
+                                     // output has the rotated rings without it
 };
 
 struct TubeMesh {
