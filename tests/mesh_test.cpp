@@ -311,6 +311,9 @@ TEST(MeshReport, FindsIntersectionsBetweenFacesSharingVertices) {
   // Shares edge 0-1 and continues in the plane on the other side: a valid fold-free pair.
   t.points[3] = {1, -1, 0};
   EXPECT_EQ(report(t).self_intersections, 0);
+  // The pairs themselves: face 0 with face 1 in s, none in t.
+  EXPECT_EQ(self_intersecting_pairs(s), (std::vector<std::pair<int32_t, int32_t>>{{0, 1}}));
+  EXPECT_TRUE(self_intersecting_pairs(t).empty());
 }
 
 // A tangle of random triangles and quads over a small pool of points, so that many faces share
@@ -343,6 +346,10 @@ TEST(MeshReport, SelfIntersectionTreeFindsEveryPairThatAllPairsFinds) {
     EXPECT_GT(all, 100) << "the tangle really is tangled (seed " << seed << ")";
     EXPECT_EQ(detail::count_self_intersections(s, skip), all) << "seed " << seed;
     EXPECT_EQ(report(s).self_intersections, all) << "the report counts the same pairs";
+    const auto pairs = self_intersecting_pairs(s);
+    EXPECT_EQ(int64_t(pairs.size()), all) << "seed " << seed;
+    EXPECT_TRUE(std::is_sorted(pairs.begin(), pairs.end()));
+    for (const auto& [a, b] : pairs) EXPECT_LT(a, b);
   }
 }
 

@@ -32,6 +32,11 @@ TEST_P(PipelineOnRealData, EveryStageRunsAndTheMeshKeepsItsInvariants) {
   EXPECT_EQ(whole.components, 1);
   EXPECT_EQ(whole.genus, 0);
   EXPECT_EQ(whole.inverted_faces, 0);
+  // Nothing crosses: the conditioned surface does not, and re-meshed pieces that would cross
+  // another piece (vessels lying against each other) keep their triangles (stage 8).
+  const auto& assembly = result.stages.back();
+  ASSERT_EQ(assembly.name, "assembly");
+  EXPECT_EQ(assembly.stats["self_intersections"].get<int64_t>(), 0) << GetParam();
 
   // Per segment, from the labels of the final mesh: tubes are cylinders (χ = 0, two boundary
   // loops), junctions and caps spheres with k holes.

@@ -302,6 +302,13 @@ std::string fixed(double v, int digits = 3) {
 
 }  // namespace
 
+std::vector<std::pair<int32_t, int32_t>> self_intersecting_pairs(const PolygonSoup& soup) {
+  Report unused;
+  std::vector<char> degenerate;
+  measure_faces(soup, unused, degenerate);
+  return detail::self_intersecting_pairs(soup, degenerate);
+}
+
 Report report(const PolygonSoup& soup, const PolygonSoup* reference, const ReportOptions& options) {
   detail::validate(soup, "mesh report input");
   if (reference != nullptr) detail::validate(*reference, "mesh report reference");

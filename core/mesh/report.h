@@ -8,6 +8,8 @@
 #include <cstdint>
 #include <map>
 #include <optional>
+#include <utility>
+#include <vector>
 
 namespace angiomesh::mesh {
 
@@ -73,6 +75,11 @@ struct ReportOptions {
 // a 270k-face reference, most of it in distance().
 Report report(const PolygonSoup& soup, const PolygonSoup* reference = nullptr,
               const ReportOptions& options = {});
+// The pairs of faces (indices into soup.faces, first < second; sorted, unique) that intersect,
+// counted as Report::self_intersections counts them (degenerate faces left out). For callers
+// that must know where a mesh crosses itself, not only how often.
+std::vector<std::pair<int32_t, int32_t>> self_intersecting_pairs(const PolygonSoup& soup);
+
 // Distances between two surfaces through a bounding-volume hierarchy of the other's
 // (fan-triangulated) faces, each search starting from the previous sample's nearest triangle.
 // Each surface is sampled at its vertices and at the centroids of a uniform k×k subdivision of

@@ -551,6 +551,11 @@ OneWay one_way(const Surface& from, const DistanceTree& tree, double spacing) {
 namespace detail {
 
 int64_t count_self_intersections(const PolygonSoup& soup, const std::vector<char>& skip) {
+  return int64_t(self_intersecting_pairs(soup, skip).size());
+}
+
+std::vector<std::pair<int32_t, int32_t>> self_intersecting_pairs(const PolygonSoup& soup,
+                                                                 const std::vector<char>& skip) {
   std::vector<Point> pts(soup.points.size());
   tbb::parallel_for(size_t{0}, pts.size(), [&](size_t i) { pts[i] = to_point(soup.points[i]); });
   const std::vector<IndexedTriangle> tris = fan_triangles(soup, pts, &skip);
@@ -571,7 +576,8 @@ int64_t count_self_intersections(const PolygonSoup& soup, const std::vector<char
   std::vector<std::pair<int32_t, int32_t>> pairs;
   for (const auto& local : found) pairs.insert(pairs.end(), local.begin(), local.end());
   std::sort(pairs.begin(), pairs.end());
-  return std::unique(pairs.begin(), pairs.end()) - pairs.begin();
+  pairs.erase(std::unique(pairs.begin(), pairs.end()), pairs.end());
+  return pairs;
 }
 
 int64_t count_self_intersections_all_pairs(const PolygonSoup& soup, const std::vector<char>& skip) {

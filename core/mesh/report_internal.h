@@ -3,6 +3,7 @@
 #include "angiomesh/mesh/mesh.h"
 
 #include <cstdint>
+#include <utility>
 #include <vector>
 
 namespace angiomesh::mesh::detail {
@@ -14,6 +15,9 @@ namespace angiomesh::mesh::detail {
 // traversal), then a floating-point filter with a proven error bound, then CGAL's exact predicates
 // (Epick) where the filter cannot decide. Deterministic: the face pairs are sorted and counted.
 int64_t count_self_intersections(const PolygonSoup& soup, const std::vector<char>& skip);
+// The same pairs (face indices, first < second), sorted and unique.
+std::vector<std::pair<int32_t, int32_t>> self_intersecting_pairs(const PolygonSoup& soup,
+                                                                 const std::vector<char>& skip);
 
 // The same count by testing all pairs of triangles (O(F²), no filtering): the reference that
 // count_self_intersections is tested against.

@@ -22,6 +22,8 @@
 #include <time.h>
 #include <algorithm>
 #include <chrono>
+#include <map>
+#include <set>
 #include <array>
 #include <exception>
 #include <mutex>
@@ -426,6 +428,16 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
       } else {
         try {
           meshed[i] = junctions::mesh_junction(patches[i].mesh, patches[i].loops, options);
+          // The final mesh's own test (mesh::report: a corner with scaled Jacobian <= 0 against
+          // the quad's Newell normal) also catches a concave quad, which mesh_junction's
+          // check against the patch normal lets through.
+          if (meshed[i].failure.empty()) {
+            const auto inverted =
+                mesh::report(mesh::to_soup(meshed[i].mesh), nullptr, {false}).inverted_faces;
+            if (inverted > 0)
+              meshed[i].failure = std::to_string(inverted) + " quads are concave or inverted "
+                                  "(a corner's scaled Jacobian <= 0 against the quad's normal)";
+          }
         } catch (...) {
           errors[i] = std::current_exception();
         }
@@ -595,7 +607,8 @@ assembly::Piece triangles_tube_piece(const segmentation::Result& seg, int32_t se
 // junction kept its triangles. A tube that has neither a valid quad mesh nor triangles that can
 // meet its MIQ neighbours adds those neighbours' patches to `demote` (junction_fallback=triangles)
 // and is left out of s.pieces; otherwise that is an InternalError.
-nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<int32_t>& demote) {
+nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<int32_t>& demote,
+                                const std::set<int32_t>& crossing_tubes) {
   const auto& seg = s.segmentation;
   std::vector<tubes::Tube> inputs;
   std::vector<std::vector<int32_t>> maps;  // per tube: its vertices in the segmented mesh
@@ -663,10 +676,12 @@ nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<i
     // with rings e_target apart (anisotropy 1), which follows a sharp bend; if that is unusable
     // too, the tube keeps its conditioned triangles, and the stats name it.
     auto check = mesh::report(mesh::to_soup(meshed[t].mesh), nullptr, {false});
-    const auto unusable = [](const mesh::Report& r, const tubes::TubeStats& st) {
-      return r.inverted_faces > 0 || r.degenerate_faces > 0 || st.self_intersections > 0;
+    const bool crosses_another = crossing_tubes.count(segment_of[t]) > 0;
+    const auto unusable = [&](const mesh::Report& r, const tubes::TubeStats& st) {
+      return crosses_another || r.inverted_faces > 0 || r.degenerate_faces > 0 ||
+             st.self_intersections > 0;
     };
-    if (unusable(check, meshed[t].stats) && o.anisotropy > 1) {
+    if (unusable(check, meshed[t].stats) && !crosses_another && o.anisotropy > 1) {
       tubes::Options isotropic_options = o;
       isotropic_options.anisotropy = 1;
       auto again = tubes::mesh_tube(in, isotropic_options, ctx);
@@ -678,13 +693,19 @@ nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<i
       }
     }
     if (unusable(check, meshed[t].stats)) {
-      spdlog::warn("tubes: tube segment {} has {} inverted, {} degenerate and {} crossing faces; "
-                   "kept as triangles", segment_of[t], check.inverted_faces,
-                   check.degenerate_faces, meshed[t].stats.self_intersections);
+      if (crosses_another) {
+        spdlog::warn("tubes: tube segment {} crosses another piece; kept as triangles",
+                     segment_of[t]);
+      } else {
+        spdlog::warn("tubes: tube segment {} has {} inverted, {} degenerate and {} crossing "
+                     "faces; kept as triangles", segment_of[t], check.inverted_faces,
+                     check.degenerate_faces, meshed[t].stats.self_intersections);
+      }
       kept_list.push_back({{"segment", segment_of[t]},
                            {"inverted_faces", check.inverted_faces},
                            {"degenerate_faces", check.degenerate_faces},
-                           {"self_intersecting_pairs", meshed[t].stats.self_intersections}});
+                           {"self_intersecting_pairs", meshed[t].stats.self_intersections},
+                           {"crosses_another_piece", crosses_another}});
       try {
         s.pieces.push_back(triangles_tube_piece(seg, segment_of[t], in, maps[t], sample_ids[t],
                                                 conformed[t]));
@@ -743,17 +764,105 @@ nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<i
           {"angle_deviation_after_per_tube", tube_after / nt}};
 }
 
+// The re-meshed pieces (MIQ junctions, quad tubes) that cross another piece of the assembled
+// surface. The conditioned surface does not cross itself, so a crossing needs a re-meshed piece;
+// where both are, both are named. Pieces are told apart by whether they have vertices of their
+// own: conditioned triangles share every vertex with the segmented mesh or the samples.
+struct Crossings {
+  std::set<int32_t> tubes;    // tube segments
+  std::set<int32_t> patches;  // miq_patches entries
+  int64_t pairs = 0;
+};
+Crossings crossing_pieces(const State& s) {
+  PolygonSoup soup;
+  for (auto v : s.segmentation.mesh.vertices()) {
+    const auto& p = s.segmentation.mesh.point(v);
+    soup.points.emplace_back(p[0], p[1], p[2]);
+  }
+  soup.points.insert(soup.points.end(), s.sample_points.begin(), s.sample_points.end());
+  std::vector<int32_t> piece_of;  // per face
+  std::vector<char> remeshed(s.pieces.size(), 0);
+  for (size_t k = 0; k < s.pieces.size(); ++k) {
+    const auto& piece = s.pieces[k];
+    std::vector<int32_t> id(piece.shared);
+    for (auto& i : id) {
+      if (i >= 0) continue;
+      remeshed[k] = 1;
+      i = int32_t(soup.points.size());
+      const auto& p = piece.mesh.point(OpenMesh::VertexHandle(int(&i - id.data())));
+      soup.points.emplace_back(p[0], p[1], p[2]);
+    }
+    for (auto f : piece.mesh.faces()) {
+      std::vector<int32_t> face;
+      for (auto v : piece.mesh.fv_range(f)) face.push_back(id[size_t(v.idx())]);
+      soup.faces.push_back(std::move(face));
+      piece_of.push_back(int32_t(k));
+    }
+  }
+  std::map<int32_t, int32_t> patch_of_segment;  // an MIQ piece carries its patch's first segment
+  for (size_t p = 0; p < s.miq_patches.size(); ++p)
+    patch_of_segment[s.miq_patches[p].segments[0]] = int32_t(p);
+  Crossings c;
+  const auto pairs = mesh::self_intersecting_pairs(soup);
+  c.pairs = int64_t(pairs.size());
+  for (const auto& [a, b] : pairs)
+    for (const int32_t f : {a, b}) {
+      const auto k = size_t(piece_of[size_t(f)]);
+      if (!remeshed[k]) continue;
+      const auto& piece = s.pieces[k];
+      if (piece.kind == int32_t(segmentation::Kind::kTube)) {
+        c.tubes.insert(piece.segment);
+      } else if (const auto it = patch_of_segment.find(piece.segment);
+                 it != patch_of_segment.end()) {
+        c.patches.insert(it->second);
+      }
+    }
+  return c;
+}
+
 // Stage 8. Tubes meet the MIQ junctions at their boundary vertices. Where a tube can do that
 // neither as quads nor as conformed triangles (junction_fallback=triangles), the junctions beside
 // it go back to their triangles, and the tubes are meshed again with those interfaces' polygons.
+// Then the re-meshed pieces are checked against each other and against the conditioned ones
+// (vessels lying against each other, a tube's chord cutting into its neighbour junction): a tube
+// that crosses another piece keeps its triangles, and so, under junction_fallback=triangles, does
+// an MIQ junction; the tubes are meshed again, for at most kCrossingRounds rounds.
 nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) {
+  constexpr int kCrossingRounds = 3;
   nlohmann::json demoted = nlohmann::json::array();
+  nlohmann::json demoted_for_crossings = nlohmann::json::array();
+  std::set<int32_t> crossing_tubes;
+  int64_t crossing_pairs_found = 0;
+  int rounds = 0;
   for (;;) {
     const size_t junction_pieces = s.pieces.size();  // stage 7's pieces come first
     std::vector<int32_t> demote;
-    nlohmann::json stats = mesh_tube_pieces(s, ctx, demote);
+    nlohmann::json stats = mesh_tube_pieces(s, ctx, demote, crossing_tubes);
+    bool crossing_demotion = false;
+    if (demote.empty() && rounds < kCrossingRounds) {
+      ctx.cancel.throw_if_cancelled("tubes");
+      const Crossings c = crossing_pieces(s);
+      if (rounds == 0) crossing_pairs_found = c.pairs;
+      ++rounds;
+      const size_t before = crossing_tubes.size();
+      crossing_tubes.insert(c.tubes.begin(), c.tubes.end());
+      if (s.params.junction_fallback == JunctionFallback::kTriangles)
+        demote.assign(c.patches.begin(), c.patches.end());
+      crossing_demotion = !demote.empty();
+      if (crossing_tubes.size() == before && demote.empty() && c.pairs > 0)
+        spdlog::warn("tubes: {} crossing face pairs left between pieces that cannot fall back",
+                     c.pairs);
+      if (crossing_tubes.size() != before && demote.empty()) {
+        s.pieces.resize(junction_pieces);
+        continue;
+      }
+    }
     if (demote.empty()) {
       stats["junctions_kept_as_triangles_for_tubes"] = demoted;
+      stats["junctions_kept_as_triangles_for_crossings"] = demoted_for_crossings;
+      stats["tubes_kept_as_triangles_for_crossings"] = crossing_tubes.size();
+      stats["crossing_pairs_between_pieces"] = crossing_pairs_found;
+      stats["crossing_check_rounds"] = rounds;
       artifact.kind = Artifact::Kind::kMesh;
       artifact.mesh = pieces_soup(s.pieces, true);
       return stats;
@@ -773,7 +882,7 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
         s.interface_samples[size_t(k)] = {};
         s.interface_patch[size_t(k)] = -1;
       }
-      demoted.push_back(patch.segments);
+      (crossing_demotion ? demoted_for_crossings : demoted).push_back(patch.segments);
     }
   }
 }
