@@ -895,6 +895,72 @@ TEST(QuadExtraction, FlatSquareGivesTheExactGrid) {
   }
 }
 
+// flat_square(8) with an ear below bottom edge `i`: a boundary vertex M slightly below the edge's
+// midpoint whose only triangle (a, M, b) has two boundary edges, so a–b becomes a chord. Both ear
+// edges lie on the bottom interface's iso-line v = 0, so the ear's uv image is degenerate.
+TriMesh square_with_ear(int i) {
+  const TriMesh square = flat_square(8);
+  std::vector<Vector3d> p;
+  std::vector<std::array<int32_t, 3>> f;
+  for (auto v : square.vertices()) p.push_back(to_eigen_point(square.point(v)));
+  for (auto face : square.faces()) {
+    std::array<int32_t, 3> t{};
+    int k = 0;
+    for (auto v : square.fv_range(face)) t[size_t(k++)] = v.idx();
+    f.push_back(t);
+  }
+  auto at = [&](double x) {  // the bottom-edge vertex at (x, 0)
+    for (size_t v = 0; v < p.size(); ++v)
+      if (std::abs(p[v].x() - x) < 1e-12 && std::abs(p[v].y()) < 1e-12) return int32_t(v);
+    return int32_t(-1);
+  };
+  const int32_t a = at(i / 8.0), b = at((i + 1) / 8.0);
+  p.emplace_back((i + 0.5) / 8, -0.02, 0);
+  f.push_back({b, a, int32_t(p.size() - 1)});
+  return from_lists(p, f);
+}
+
+double uv_area2(const junctions::Parametrisation& param, int32_t f) {
+  const auto &a = param.corner_uv[size_t(3 * f)], &b = param.corner_uv[size_t(3 * f + 1)],
+             &c = param.corner_uv[size_t(3 * f + 2)];
+  return (b - a).x() * (c - a).y() - (b - a).y() * (c - a).x();
+}
+
+// A trace along an interface through a boundary vertex whose last fan face is degenerate (the
+// ear): the direction along the interface closes the sector of the face before it. Before, no
+// face of the fan had it, and the trace "left the patch" / "arrived from a direction it does not
+// have" (the phantom tree's junction, AVM patches).
+TEST(QuadExtraction, TracesAlongAnInterfacePastADegenerateEarTriangle) {
+  for (int i : {1, 2, 5}) {
+    const TriMesh m = square_with_ear(i);
+    const auto field = junctions::cross_field(m);
+    const auto cut = junctions::cut_graph(m, field);
+    junctions::ParametrisationOptions o;
+    o.target_edge_length = 0.25;
+    const auto param = junctions::parametrise(m, field, cut, o);
+    const int32_t ear = int32_t(m.n_faces()) - 1;
+    ASSERT_NEAR(uv_area2(param, ear), 0, 1e-9) << "ear " << i << ": its uv image is degenerate";
+    const auto q = junctions::extract_quads(m, cut, param);
+    EXPECT_EQ(q.failure, "") << "ear below edge " << i;
+    EXPECT_EQ(q.mesh.n_vertices(), 25u) << "ear below edge " << i << ": 5 × 5 integer points";
+    EXPECT_EQ(q.quads, 16) << "ear below edge " << i;
+  }
+}
+
+// mesh_junction splits chords first, so no triangle has three interface corners: the ear becomes
+// two triangles with an interior corner each, and the result is the valid 4 × 4 grid.
+TEST(JunctionMesher, SplitsChordsSoAnEarOnTheInterfaceMeshesValidly) {
+  for (int i : {1, 2, 5}) {
+    const TriMesh m = square_with_ear(i);
+    const auto c = check_mesh(m, 0.25);
+    const std::string name = "square with an ear below edge " + std::to_string(i);
+    print_mesh(name, m, c, 0.25);
+    expect_valid_junction_mesh(name, m, c, 0.25);
+    EXPECT_EQ(c.result.stats.quads, 16) << name;
+    EXPECT_EQ(c.result.stats.flipped_uv_faces, 0) << name << ": no degenerate or folded triangle";
+  }
+}
+
 TEST(JunctionMesher, BuiltPatchesBecomeValidQuadMeshes) {
   for (const auto& p : built_patches()) {
     const double h = bbox_diagonal(p.mesh) / 10;

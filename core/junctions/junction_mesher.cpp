@@ -172,15 +172,37 @@ Vector3d closest_barycentric(const Vector3d& p, const Vector3d& a, const Vector3
   return {1 - (vb + vc) * denom, vb * denom, vc * denom};
 }
 
+// The patch with every chord split at its midpoint: an interior edge whose two ends are boundary
+// vertices. A triangle with three boundary corners (an ear of two boundary edges, or a triangle
+// on a chord) has all three on the interface's iso-line, since every interface is one iso-line of
+// the map; its uv image is degenerate and the loop can fold back over it (the phantom tree's
+// 4-interface junction has such ears). After the split every triangle has an interior corner.
+// Boundary vertices, boundary halfedges and the geometry are unchanged; new vertices come last.
+TriMesh split_chords(const TriMesh& patch) {
+  TriMesh m = patch;
+  std::vector<OpenMesh::EdgeHandle> chords;
+  for (auto e : m.edges())
+    if (!m.is_boundary(e) && m.is_boundary(m.from_vertex_handle(m.halfedge_handle(e, 0))) &&
+        m.is_boundary(m.to_vertex_handle(m.halfedge_handle(e, 0))))
+      chords.push_back(e);
+  for (auto e : chords) {
+    const auto h = m.halfedge_handle(e, 0);
+    const auto mid = (m.point(m.from_vertex_handle(h)) + m.point(m.to_vertex_handle(h))) * 0.5;
+    m.split(e, m.add_vertex(mid));
+  }
+  return m;
+}
+
 class Mesher {
  public:
   Mesher(const TriMesh& patch, const std::vector<std::vector<int32_t>>& loops,
          const JunctionOptions& options)
-      : patch_(patch), loops_(loops), options_(options) {}
+      : input_(patch), loops_(loops), options_(options) {}
 
   JunctionMesh run() {
     const auto t0 = std::chrono::steady_clock::now();
-    check_input(patch_, loops_, options_);
+    check_input(input_, loops_, options_);
+    patch_ = split_chords(input_);
     const CrossField field = cross_field(patch_);  // §2.3: aligned to the interfaces
     const CutGraph cut = cut_graph(patch_, field);  // to a disk through the singularities
     ParametrisationOptions po;
@@ -425,7 +447,8 @@ class Mesher {
     }
   }
 
-  const TriMesh& patch_;
+  const TriMesh& input_;
+  TriMesh patch_;  // input_ with its chords split (split_chords)
   const std::vector<std::vector<int32_t>>& loops_;
   const JunctionOptions& options_;
   JunctionMesh out_;

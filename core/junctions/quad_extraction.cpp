@@ -251,6 +251,22 @@ class Extractor {
     return cb > 0;
   }
 
+  // Whether face j of a boundary vertex's fan is its last face with a sector: the last face, or
+  // one followed only by degenerate faces (zero uv area). A triangle with two boundary edges on
+  // one interface has all three corners on the interface's iso-line, so its sector is empty; the
+  // direction along that iso-line must then close the sector of the face before it, else a trace
+  // along the interface finds no face to continue in.
+  bool closes_fan(const std::vector<int32_t>& fan, size_t j) const {
+    for (size_t i = j + 1; i < fan.size(); ++i)
+      if (!degenerate(tris_[size_t(fan[i])])) return false;
+    return true;
+  }
+  bool degenerate(const Tri& t) const {  // height ≤ tolerance over its longest side
+    const double longest = std::max({(t.uv[1] - t.uv[0]).norm(), (t.uv[2] - t.uv[1]).norm(),
+                                     (t.uv[0] - t.uv[2]).norm()});
+    return std::abs(t.area2) <= tol_ * longest;
+  }
+
   double angle_from(const Vector2d& from, const Vector2d& d) const {
     const double c = cross2(from, d), s = from.dot(d);
     if (std::abs(c) <= tol_) return s > 0 ? 0 : std::acos(-1.0);
@@ -359,7 +375,7 @@ class Extractor {
         for (size_t j = 0; j < fan.size(); ++j) {
           const Tri& t = tris_[size_t(fan[j])];
           const int32_t k = corner_of(fan[j], p.id);
-          const bool closed = p.boundary && j + 1 == fan.size();
+          const bool closed = p.boundary && closes_fan(fan, j);
           const Vector2d A = (t.uv[size_t((k + 1) % 3)] - t.uv[size_t(k)]).normalized();
           std::vector<std::pair<double, int32_t>> dirs;
           for (int32_t a = 0; a < 4; ++a)
@@ -399,29 +415,10 @@ class Extractor {
       else
         s = {t.nb[size_t(p.k)], t.to_nb[size_t(p.k)].turn(a)};
     } else if (p.kind == Kind::kVertex) {
-      const auto& fan = fans_[size_t(p.id)];
-      const auto at = std::find(fan.begin(), fan.end(), g);
-      if (at == fan.end()) return -1;
-      const size_t j = size_t(at - fan.begin());
-      const int32_t k = corner_of(g, p.id);
-      const Tri& t = tris_[size_t(g)];
-      auto closed = [&](size_t i) { return p.boundary && i + 1 == fan.size(); };
-      if (in_sector(t, k, axis(a), closed(j))) {
-        s = {g, a};
-      } else if (const int32_t n = t.nb[size_t((k + 2) % 3)];
-                 n >= 0 && j + 1 < fan.size() + (p.boundary ? 0 : 1) &&
-                 in_sector(tris_[size_t(n)], corner_of(n, p.id),
-                           axis(t.to_nb[size_t((k + 2) % 3)].turn(a)),
-                           closed((j + 1) % fan.size()))) {
-        s = {n, t.to_nb[size_t((k + 2) % 3)].turn(a)};
-      } else if (const int32_t m = t.nb[size_t(k)];
-                 m >= 0 && in_sector(tris_[size_t(m)], corner_of(m, p.id),
-                                     axis(t.to_nb[size_t(k)].turn(a)),
-                                     closed((j + fan.size() - 1) % fan.size()))) {
-        s = {m, t.to_nb[size_t(k)].turn(a)};
-      } else {
-        return -1;
-      }
+      int32_t face = -1;
+      Chart acc;
+      if (!find_sector(p.id, g, a, face, acc)) return -1;
+      s = {face, acc.turn(a)};
     }
     const auto it = std::find(p.slots.begin(), p.slots.end(), s);
     return it == p.slots.end() ? -1 : int32_t(it - p.slots.begin());
@@ -493,10 +490,11 @@ class Extractor {
     throw Failure{"the iso-line from " + where(p) + " does not reach an integer point"};
   }
 
-  // A trace through patch vertex v (not an integer point): continue in the face of v's fan whose
-  // sector contains the direction, searching counter-clockwise, then clockwise on the boundary.
-  void pass_vertex(const GridPoint& p, int32_t v, int32_t& g, Vector2d& x, Vector2d& target,
-                   int32_t& a) const {
+  // The face of v's fan whose corner sector contains direction a (given in face g's chart), and
+  // the chart change from g to it: searched counter-clockwise from g around the whole fan, and on
+  // the boundary then clockwise (the sectors are half-open, so exactly one face has it unless the
+  // direction leaves the patch or meets a fold).
+  bool find_sector(int32_t v, int32_t g, int32_t a, int32_t& face, Chart& chart) const {
     const auto& fan = fans_[size_t(v)];
     const bool boundary = mesh_.is_boundary(OpenMesh::VertexHandle(v));
     const auto at = std::find(fan.begin(), fan.end(), g);
@@ -510,13 +508,10 @@ class Extractor {
         if (fan[j] != cur) break;
         const int32_t k = corner_of(cur, v);
         const Tri& t = tris_[size_t(cur)];
-        const int32_t ac = acc.turn(a);
-        if (in_sector(t, k, axis(ac), boundary && j + 1 == fan.size())) {
-          target = acc.apply(target);
-          x = t.uv[size_t(k)];
-          a = ac;
-          g = cur;
-          return;
+        if (in_sector(t, k, axis(acc.turn(a)), boundary && closes_fan(fan, j))) {
+          face = cur;
+          chart = acc;
+          return true;
         }
         const size_t side = dir > 0 ? size_t((k + 2) % 3) : size_t(k);
         if (t.nb[side] < 0) break;
@@ -524,6 +519,22 @@ class Extractor {
         cur = t.nb[side];
       }
       if (!boundary) break;
+    }
+    return false;
+  }
+
+  // A trace through patch vertex v (not an integer point): continue in the face of v's fan whose
+  // sector contains the direction, searching counter-clockwise, then clockwise on the boundary.
+  void pass_vertex(const GridPoint& p, int32_t v, int32_t& g, Vector2d& x, Vector2d& target,
+                   int32_t& a) const {
+    int32_t face = -1;
+    Chart acc;
+    if (find_sector(v, g, a, face, acc)) {
+      target = acc.apply(target);
+      x = tris_[size_t(face)].uv[size_t(corner_of(face, v))];
+      a = acc.turn(a);
+      g = face;
+      return;
     }
     throw Failure{"the iso-line from " + where(p) + " leaves the patch at vertex " +
                   std::to_string(v)};
