@@ -29,20 +29,21 @@ import grpc  # noqa: E402
 pb, rpc = pc.pb, pc.rpc
 
 
-def peak_rss_bytes(pid):
+def status_bytes(pid, field):
+    """A memory figure of /proc/PID/status in bytes: VmHWM (peak RSS) or VmRSS (current)."""
     with open("/proc/%d/status" % pid) as f:
         for line in f:
-            if line.startswith("VmHWM:"):
+            if line.startswith(field + ":"):
                 return int(line.split()[1]) * 1024
     return 0
+
+
+def peak_rss_bytes(pid):
+    return status_bytes(pid, "VmHWM")
 
 
 def current_rss_bytes(pid):
-    with open("/proc/%d/status" % pid) as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) * 1024
-    return 0
+    return status_bytes(pid, "VmRSS")
 
 
 def slow_watchers(stub, args, address, pid):
