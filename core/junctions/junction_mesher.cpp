@@ -5,6 +5,7 @@
 #include "angiomesh/junctions/parametrisation.h"
 #include "angiomesh/junctions/patch_internal.h"
 #include "angiomesh/junctions/quad_extraction.h"
+#include "angiomesh/mesh/geometry.h"
 #include "angiomesh/mesh/io.h"
 #include "angiomesh/mesh/report.h"
 #include "angiomesh/util/error.h"
@@ -140,38 +141,6 @@ double point_segment_distance(const Vector3d& p, const Vector3d& a, const Vector
   return (p - (a + t * e)).norm();
 }
 
-// The point of triangle (a, b, c) closest to p, as barycentric coordinates (Ericson, Real-Time
-// Collision Detection, §5.1.5).
-Vector3d closest_barycentric(const Vector3d& p, const Vector3d& a, const Vector3d& b,
-                             const Vector3d& c) {
-  const Vector3d ab = b - a, ac = c - a, ap = p - a;
-  const double d1 = ab.dot(ap), d2 = ac.dot(ap);
-  if (d1 <= 0 && d2 <= 0) return {1, 0, 0};
-  const Vector3d bp = p - b;
-  const double d3 = ab.dot(bp), d4 = ac.dot(bp);
-  if (d3 >= 0 && d4 <= d3) return {0, 1, 0};
-  const double vc = d1 * d4 - d3 * d2;
-  if (vc <= 0 && d1 >= 0 && d3 <= 0) {
-    const double v = d1 / (d1 - d3);
-    return {1 - v, v, 0};
-  }
-  const Vector3d cp = p - c;
-  const double d5 = ab.dot(cp), d6 = ac.dot(cp);
-  if (d6 >= 0 && d5 <= d6) return {0, 0, 1};
-  const double vb = d5 * d2 - d1 * d6;
-  if (vb <= 0 && d2 >= 0 && d6 <= 0) {
-    const double w = d2 / (d2 - d6);
-    return {1 - w, 0, w};
-  }
-  const double va = d3 * d6 - d5 * d4;
-  if (va <= 0 && (d4 - d3) >= 0 && (d5 - d6) >= 0) {
-    const double w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
-    return {0, 1 - w, w};
-  }
-  const double denom = 1 / (va + vb + vc);
-  return {1 - (vb + vc) * denom, vb * denom, vc * denom};
-}
-
 // The patch with every chord split at its midpoint: an interior edge whose two ends are boundary
 // vertices. A triangle with three boundary corners (an ear of two boundary edges, or a triangle
 // on a chord) has all three on the interface's iso-line, since every interface is one iso-line of
@@ -271,7 +240,7 @@ class Mesher {
         double best = 1e300;
         for (int32_t f : nearby_faces(q.vertex_face[size_t(v.idx())])) {
           const auto& t = tri[size_t(f)];
-          const Vector3d b = closest_barycentric(p, t[0], t[1], t[2]);
+          const Vector3d b = mesh::closest_barycentric(p, t[0], t[1], t[2]);
           const Vector3d x = b[0] * t[0] + b[1] * t[1] + b[2] * t[2];
           if ((x - p).squaredNorm() < best) {
             best = (x - p).squaredNorm();
