@@ -268,16 +268,21 @@ INSTANTIATE_TEST_SUITE_P(Presets, MiqOnPreset,
 // junction_fallback=fail: a patch MIQ cannot mesh fails the job with a typed error naming it and
 // why (stenosis has had such a patch; if every patch meshes there is nothing to fail).
 TEST(PipelineTest, JunctionFallbackFailNamesTheJunctionItCannotMesh) {
+  // Patches over junction_max_faces are junctions the mesher does not take: with the default
+  // fallback they keep their triangles and are named with the reason; with "fail" the job fails.
   pipeline::Params p;
-  const auto lenient = pipeline::run(phantom_input(phantom::Preset::kStenosis), p);
-  const auto& kept = lenient.stages[6].stats["kept_as_triangles_junctions"];
-  if (kept.empty()) GTEST_SKIP() << "every junction patch of the stenosis phantom meshed";
+  pipeline::apply(p, "junction_max_faces", "300");
+  pipeline::RunOptions o;
+  o.until = "junctions";
+  const auto lenient = pipeline::run(phantom_input(), p, o);
+  const auto& kept = lenient.stages.back().stats["kept_as_triangles_junctions"];
+  ASSERT_FALSE(kept.empty()) << "the tree phantom has junction patches over 300 faces";
   const std::string reason = kept[0]["reason"];
-  EXPECT_FALSE(reason.empty());
+  EXPECT_NE(reason.find("junction_max_faces"), std::string::npos) << reason;
   pipeline::apply(p, "junction_fallback", "fail");
   try {
-    pipeline::run(phantom_input(phantom::Preset::kStenosis), p);
-    GTEST_SKIP() << "the patch meshed in the second run (the skeleton is not reproducible)";
+    pipeline::run(phantom_input(), p, o);
+    ADD_FAILURE() << "junction_fallback=fail did not fail the job";
   } catch (const InternalError& e) {
     const std::string what = e.what();
     EXPECT_NE(what.find("junction segment"), std::string::npos) << what;

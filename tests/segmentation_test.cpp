@@ -295,6 +295,40 @@ TEST(Segmentation, DropsCutsThatFindNoLoopAndStillSplitsConsistently) {
   EXPECT_EQ(r.segments[0].euler_characteristic, 2);
 }
 
+TEST(Segmentation, MergesTheJunctionsAtBothEndsOfATubeShorterThanTheMinimum) {
+  // The threshold between the tree's two shortest planned tubes: exactly the shortest one is not
+  // cut out, so its junctions and it become one segment and every invariant still holds.
+  const auto& c = cached(phantom::Preset::kTree);
+  const auto plan = segmentation::plan_cuts(c.skeleton, 1.5);
+  std::vector<double> lengths;
+  for (const auto& chain : plan.chains) lengths.push_back(chain.length);
+  std::sort(lengths.begin(), lengths.end());
+  ASSERT_GE(lengths.size(), 2u);
+  ASSERT_LT(lengths[0], lengths[1]) << "the test needs one shortest tube";
+  segmentation::Options o;
+  o.min_tube_length = 0.5 * (lengths[0] + lengths[1]);
+  const auto r = segmentation::run(c.mesh, c.skeleton, o);
+  EXPECT_EQ(r.stats.short_tubes_merged, 1);
+  EXPECT_EQ(r.stats.cuts_applied + r.stats.cuts_dropped, c.result.stats.cuts_planned - 2);
+  EXPECT_EQ(r.interfaces.size() + 2, c.result.interfaces.size());
+  EXPECT_EQ(r.stats.tubes, c.result.stats.tubes - 1);
+  EXPECT_EQ(r.segments.size(), c.result.segments.size() - 2) << "two junctions and a tube → one";
+  std::set<int32_t> chains_cut;
+  for (const auto& f : r.interfaces) chains_cut.insert(f.chain);
+  for (int32_t chain = 0; chain < int32_t(plan.chains.size()); ++chain)
+    EXPECT_EQ(chains_cut.count(chain), plan.chains[size_t(chain)].length < o.min_tube_length ? 0u : 1u)
+        << "chain " << chain << " of length " << plan.chains[size_t(chain)].length;
+  for (size_t i = 0; i < r.segments.size(); ++i) {
+    const auto rep = mesh::report(mesh::to_soup(segmentation::extract(r, int32_t(i))));
+    const int64_t k = int64_t(r.segments[i].interfaces.size());
+    EXPECT_EQ(rep.components, 1) << "segment " << i;
+    EXPECT_EQ(rep.boundary_loops, k) << "segment " << i;
+    EXPECT_EQ(rep.euler_characteristic, 2 - k) << "segment " << i;
+  }
+  o.min_tube_length = -1;
+  EXPECT_THROW(segmentation::run(c.mesh, c.skeleton, o), InvalidInput);
+}
+
 TEST(Segmentation, IsDeterministic) {
   const auto& c = cached(phantom::Preset::kLoop);
   const auto again = segmentation::run(c.mesh, c.skeleton);

@@ -84,6 +84,12 @@ const std::map<std::string, Spec>& specs() {
         [](Params& p, const std::string& k, const std::string& v) {
           p.junction_radius_factor = parse_double(k, v, 0.5, 5);
         }}},
+      {"short_tube_factor",
+       {"1, [0, 10]: a tube shorter than factor x target_edge_length between its planned cuts is "
+        "not cut out; its two junctions and it become one junction (0: keep every tube)",
+        [](Params& p, const std::string& k, const std::string& v) {
+          p.short_tube_factor = parse_double(k, v, 0, 10);
+        }}},
       {"junction_mesher",
        {"miq | triangles: junctions by Mixed-Integer Quadrangulation, or their conditioned triangles",
         [](Params& p, const std::string& k, const std::string& v) {
@@ -235,6 +241,7 @@ nlohmann::json to_json(const Params& p) {
       {"smoothing_iterations", p.smoothing_iterations},
       {"prune_factor", p.prune_factor},
       {"junction_radius_factor", p.junction_radius_factor},
+      {"short_tube_factor", p.short_tube_factor},
       {"junction_mesher", p.junction_mesher == JunctionMesher::kMiq ? "miq" : "triangles"},
       {"junction_fallback", p.junction_fallback == JunctionFallback::kFail ? "fail" : "triangles"},
       {"junction_max_faces", p.junction_max_faces},

@@ -27,6 +27,8 @@ struct Params {
   int smoothing_iterations = 3;            // conditioning smoothing passes, 0..100
   double prune_factor = 1.0;               // skeleton branches shorter than factor*radius are pruned
   double junction_radius_factor = 1.5;     // Algorithm 1 growth radius factor, 0.5..5
+  double short_tube_factor = 1.0;          // tubes shorter than factor x target_edge_length join
+                                           // their junctions, 0..10 (0: every tube kept)
   JunctionMesher junction_mesher = JunctionMesher::kMiq;
   JunctionFallback junction_fallback = JunctionFallback::kTriangles;
   int64_t junction_max_faces = 10000;      // larger junction patches are not given to MIQ (the

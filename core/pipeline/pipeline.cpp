@@ -242,6 +242,7 @@ nlohmann::json run_skeleton(State& s, const StageContext& ctx, Artifact& artifac
 nlohmann::json run_segmentation(State& s, const StageContext& ctx, Artifact& artifact) {
   segmentation::Options o;
   o.junction_radius_factor = s.params.junction_radius_factor;
+  o.min_tube_length = s.params.short_tube_factor * s.target_edge_length;
   s.segmentation = segmentation::run(s.conditioned, s.skeleton, o, ctx);
   s.mesh = std::make_shared<PolygonSoup>(segmentation::to_soup(s.segmentation));
   artifact.kind = Artifact::Kind::kMesh;

@@ -344,6 +344,9 @@ Result run(const TriMesh& mesh, const skeleton::Skeleton& skeleton, const Option
            const StageContext& context) {
   const auto start = Clock::now();
   if (mesh.n_faces() == 0) throw InvalidInput(kStage, "the surface is empty");
+  if (!(options.min_tube_length >= 0 && options.min_tube_length <= 1000))
+    throw InvalidInput(kStage, "min_tube_length must be in [0, 1000] mm, got " +
+                                   std::to_string(options.min_tube_length));
   const Plan plan = plan_cuts(skeleton, options.junction_radius_factor);
   Result result;
   result.mesh = mesh;
@@ -357,6 +360,10 @@ Result run(const TriMesh& mesh, const skeleton::Skeleton& skeleton, const Option
   std::vector<Location> locations;  // per interface
   for (size_t c = 0; c < plan.chains.size(); ++c) {
     const Chain& chain = plan.chains[c];
+    if (chain.length < options.min_tube_length) {
+      ++stats.short_tubes_merged;  // no cut: the tube joins the junctions at both of its ends
+      continue;
+    }
     const ChainPath path(chain);
     for (int end = 0; end < 2; ++end) {
       context.cancel.throw_if_cancelled(kStage);
@@ -498,10 +505,10 @@ Result run(const TriMesh& mesh, const skeleton::Skeleton& skeleton, const Option
   }
   stats.seconds = std::chrono::duration<double>(Clock::now() - start).count();
   spdlog::info("segmentation: {} sets ({} merged), {} cuts planned, {} applied ({} moved, {} "
-               "dropped): {} tubes, {} junctions, {} endpoints; {:.3f} s",
+               "dropped, {} short tubes merged): {} tubes, {} junctions, {} endpoints; {:.3f} s",
                stats.junction_sets, stats.sets_merged, stats.cuts_planned, stats.cuts_applied,
-               stats.cuts_moved, stats.cuts_dropped, stats.tubes, stats.junctions, stats.endpoints,
-               stats.seconds);
+               stats.cuts_moved, stats.cuts_dropped, stats.short_tubes_merged, stats.tubes,
+               stats.junctions, stats.endpoints, stats.seconds);
   context.progress(1, "segmented");
   return result;
 }
@@ -587,7 +594,8 @@ nlohmann::json to_json(const Stats& s) {
           {"cuts_moved", s.cuts_moved},       {"cuts_dropped", s.cuts_dropped},
           {"tubes", s.tubes},                 {"junctions", s.junctions},
           {"endpoints", s.endpoints},         {"edges_split", s.edges_split},
-          {"tubes_with_branches", s.tubes_with_branches}};
+          {"tubes_with_branches", s.tubes_with_branches},
+          {"short_tubes_merged", s.short_tubes_merged}};
 }
 
 }  // namespace angiomesh::segmentation

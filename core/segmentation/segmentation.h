@@ -81,6 +81,12 @@ Plan plan_cuts(const skeleton::Skeleton& skeleton, double factor);
 
 struct Options {
   double junction_radius_factor = 1.5;  // Algorithm 1's growth factor, (0, 10]
+  // A tube whose skeleton between its two planned cuts is shorter than this (mm) is not cut out:
+  // its two junctions and the tube become one junction segment. Such a tube would be one ring of
+  // quads whose length is a fraction of their width (down to 0.005 mm on paper-scale), folding
+  // wherever its interfaces are not parallel. 0 keeps every tube (Algorithm 1 as printed); the
+  // pipeline passes short_tube_factor × target_edge_length. [0, 1000].
+  double min_tube_length = 0;
 };
 
 enum class Kind : int32_t { kTube = 0, kJunction = 1, kEndpoint = 2 };
@@ -114,6 +120,9 @@ struct Stats {
   // the tube's skeleton): labelled junction, so the branch keeps its triangles instead of being
   // replaced by a plain tube wall.
   int64_t tubes_with_branches = 0;
+  // Planned tubes shorter than Options::min_tube_length, whose junctions were merged (both cuts
+  // not applied).
+  int64_t short_tubes_merged = 0;
   double seconds = 0;
 };
 
