@@ -3,7 +3,9 @@
 // Run one case per process so peak RSS belongs to that case (bench/run does that).
 #include "itk_fast_marching.h"
 
+#include "angiomesh/junctions/junction_mesher.h"
 #include "angiomesh/levelset/levelset.h"
+#include "angiomesh/mesh/io.h"
 #include "angiomesh/mesh/report.h"
 #include "angiomesh/phantom/phantom.h"
 #include "angiomesh/pipeline/pipeline.h"
@@ -14,6 +16,7 @@
 #include <nlohmann/json.hpp>
 #include <spdlog/spdlog.h>
 #include <algorithm>
+#include <chrono>
 #include <fstream>
 #include <iostream>
 
@@ -95,8 +98,47 @@ nlohmann::json compare_with_itk(const Volume& normalized,
           {"speedup_stage", stage_seconds > 0 ? same_time.seconds / stage_seconds : 0.0}};
 }
 
+// The paper's central claim, measured: MIQ on (almost) the whole surface against MIQ per junction.
+// mesh_junction needs a boundary, so the whole segmented surface is taken except its first
+// endpoint cap (a disk: the tree with one cap cut off), at the pipeline's target edge length.
+// The divided approach's figures are the junctions stage's (all patches) and the tubes stage's.
+nlohmann::json global_miq(const PolygonSoup& segmented, double h) {
+  const auto& kind = segmented.face_ints.at("kind");
+  const auto& segment = segmented.face_ints.at("segment");
+  int32_t cap = -1;
+  for (size_t f = 0; f < segmented.faces.size(); ++f)
+    if (kind[f] == 2 && (cap < 0 || segment[f] < cap)) cap = segment[f];
+  if (cap < 0) return {{"skipped", "the surface has no endpoint cap to open it at"}};
+  PolygonSoup patch;
+  std::vector<int32_t> id(segmented.points.size(), -1);
+  for (size_t f = 0; f < segmented.faces.size(); ++f) {
+    if (segment[f] == cap) continue;
+    auto& face = patch.faces.emplace_back();
+    for (int32_t v : segmented.faces[f]) {
+      if (id[size_t(v)] < 0) {
+        id[size_t(v)] = int32_t(patch.points.size());
+        patch.points.push_back(segmented.points[size_t(v)]);
+      }
+      face.push_back(id[size_t(v)]);
+    }
+  }
+  const TriMesh mesh = mesh::to_trimesh(patch);
+  junctions::JunctionOptions o;
+  o.target_edge_length = h;
+  const auto start = std::chrono::steady_clock::now();
+  const auto r = junctions::mesh_junction(mesh, junctions::boundary_loops(mesh), o);
+  const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  nlohmann::json j = junctions::to_json(r.stats);
+  j["patch_faces"] = mesh.n_faces();
+  j["opened_at_endpoint_segment"] = cap;
+  j["wall_seconds"] = wall;
+  j["failure"] = r.failure;
+  return j;
+}
+
 nlohmann::json run_case(const std::string& name, const std::filesystem::path& data, bool with_itk,
-                        const std::string& until, const pipeline::Params& params, int repeat) {
+                        const std::string& until, const pipeline::Params& params, int repeat,
+                        bool with_global_miq) {
   pipeline::Input input;
   if (name.rfind("phantom:", 0) == 0) {
     phantom::Options o;
@@ -109,11 +151,12 @@ nlohmann::json run_case(const std::string& name, const std::filesystem::path& da
       return {{"case", name}, {"skipped", "not found: " + input.path.string()}};
   }
   std::shared_ptr<const Volume> normalized;
-  std::shared_ptr<const PolygonSoup> conditioned, tubes;
+  std::shared_ptr<const PolygonSoup> conditioned, segmented, tubes;
   pipeline::Callbacks callbacks;
   callbacks.artifact = [&](const pipeline::Artifact& a) {
     if (a.stage == "volume") normalized = a.volume;
     if (a.stage == "conditioning") conditioned = a.mesh;
+    if (a.stage == "segmentation") segmented = a.mesh;
     if (a.stage == "tubes") tubes = a.mesh;
   };
   pipeline::RunOptions options;
@@ -141,6 +184,12 @@ nlohmann::json run_case(const std::string& name, const std::filesystem::path& da
   }
   report["levelset_isosurface_seconds"] = ours_seconds;
   report["levelset_isosurface_cpu_seconds"] = ours_cpu;
+  if (with_global_miq && segmented) {
+    double h = 0;
+    for (const auto& st : result.stages)
+      if (st.name == "conditioning") h = st.stats["target_edge_length"].get<double>();
+    report["global_miq"] = global_miq(*segmented, h);
+  }
   if (with_itk && normalized)
     report["itk_fast_marching"] =
         compare_with_itk(*normalized, result.stages.at(1), params, repeat);
@@ -153,13 +202,15 @@ int main(int argc, char** argv) {
   CLI::App app{"angiomesh-bench: stage timings, memory and quality on one benchmark case"};
   std::string name = "phantom:paper-scale", out, until;
   std::string data = "../shared/data";
-  bool no_itk = false;
+  bool no_itk = false, global = false;
   int repeat = 3;
   app.add_option("--case", name, "phantom:NAME or a path relative to --data");
   app.add_option("--data", data, "The shared data folder");
   app.add_option("--out", out, "Write the JSON report here (default: stdout)");
   app.add_option("--until", until, "Last stage to run");
   app.add_flag("--no-itk", no_itk, "Skip the ITK fast-marching baseline");
+  app.add_flag("--global-miq", global,
+               "Also run MIQ on the whole segmented surface (opened at one endpoint cap)");
   app.add_option("--repeat", repeat, "Runs per level-set timing against ITK (best is kept)")
       ->check(CLI::Range(1, 100));
   std::vector<std::string> sets;
@@ -173,7 +224,7 @@ int main(int argc, char** argv) {
       if (eq == std::string::npos) throw InvalidInput("bench", "--set expects key=value, got " + kv);
       pipeline::apply(params, kv.substr(0, eq), kv.substr(eq + 1));
     }
-    auto report = run_case(name, data, !no_itk, until, params, repeat);
+    auto report = run_case(name, data, !no_itk, until, params, repeat, global);
     report["set"] = sets;
     if (out.empty()) std::cout << report.dump(2) << "\n";
     else std::ofstream(out) << report.dump(2) << "\n";
