@@ -1,8 +1,10 @@
 // Mesh files, conversions and the mesh report, on meshes built in code (and, in the Data* suites,
 // on the real surfaces in ../shared/data).
+#include "angiomesh/mesh/geometry.h"
 #include "angiomesh/mesh/io.h"
 #include "angiomesh/mesh/report.h"
 #include "angiomesh/mesh/report_internal.h"
+#include "angiomesh/mesh/triangle_tree.h"
 #include "angiomesh/util/error.h"
 #include "support/test_support.h"
 
@@ -12,6 +14,7 @@
 #include <cmath>
 #include <cstring>
 #include <fstream>
+#include <limits>
 #include <numbers>
 #include <random>
 
@@ -376,6 +379,39 @@ TEST(MeshReport, SelfIntersectionCheckCanBeSkipped) {
 
 // ---------------------------------------------------------------------------------------------
 // Quality.
+
+TEST(TriangleTree, ClosestPointsAndRaysAgreeWithBruteForce) {
+  const PolygonSoup sphere = icosphere(3, 2.0);
+  const TriangleTree tree(sphere);
+  ASSERT_EQ(tree.size(), sphere.faces.size());
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> u(-3, 3);
+  for (int i = 0; i < 200; ++i) {
+    const Eigen::Vector3d q(u(rng), u(rng), u(rng));
+    double brute = std::numeric_limits<double>::infinity();
+    for (const auto& f : sphere.faces)
+      brute = std::min(brute, (closest_on_triangle(q, sphere.points[size_t(f[0])],
+                                                   sphere.points[size_t(f[1])],
+                                                   sphere.points[size_t(f[2])]) - q).norm());
+    EXPECT_NEAR(tree.distance(q), brute, 1e-12) << "query " << i;
+  }
+  // Facing +x: only the x ≥ 0 half answers, so a point just inside the −x wall is far from it.
+  const Eigen::Vector3d x(1, 0, 0), q(-1.9, 0, 0);
+  EXPECT_GE(tree.closest_point(q, &x).x(), 0);
+  EXPECT_GT((tree.closest_point(q, &x) - q).norm(), 2.5);
+  EXPECT_LT((tree.closest_point(q) - q).norm(), 0.2);
+  // Rays from the centre hit the inscribed polyhedron just inside radius 2; a short ray misses.
+  EXPECT_NEAR(tree.first_hit(Eigen::Vector3d::Zero(), x, 10, -1), 2, 0.05);
+  EXPECT_EQ(tree.first_hit(Eigen::Vector3d::Zero(), x, 1, -1), 1);
+  // Empty trees answer without a surface; polygons are refused.
+  const TriangleTree empty{PolygonSoup{}};
+  EXPECT_EQ(empty.closest_point(x), x);
+  EXPECT_EQ(empty.first_hit(x, x, 3, -1), 3);
+  PolygonSoup quad;
+  quad.points = {{0, 0, 0}, {1, 0, 0}, {1, 1, 0}, {0, 1, 0}};
+  quad.faces = {{0, 1, 2, 3}};
+  EXPECT_THROW(TriangleTree{quad}, InvalidInput);
+}
 
 TEST(MeshReport, SquareGridIsPerfect) {
   const Report r = report(quad_grid(5, 4));

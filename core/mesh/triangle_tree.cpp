@@ -1,0 +1,191 @@
+// mesh::TriangleTree (core/mesh/triangle_tree.h).
+#include "angiomesh/mesh/triangle_tree.h"
+
+#include "angiomesh/mesh/geometry.h"
+#include "angiomesh/util/error.h"
+
+#include <algorithm>
+#include <limits>
+#include <string>
+#include <utility>
+
+namespace angiomesh::mesh {
+namespace {
+
+// Slab test of the segment o + t·d, t in [0, t_max]; t_near: where it enters the box.
+template <class Node>
+bool ray_box(const Node& n, const Eigen::Vector3d& o, const Eigen::Vector3d& inv, double t_max,
+             double& t_near) {
+  double t0 = 0, t1 = t_max;
+  for (int k = 0; k < 3; ++k) {
+    double a = (n.lo[k] - o[k]) * inv[k], b = (n.hi[k] - o[k]) * inv[k];
+    if (a > b) std::swap(a, b);
+    if (a > t0) t0 = a;  // NaN (o on a slab of a flat axis) compares false: kept
+    if (b < t1) t1 = b;
+    if (t0 > t1) return false;
+  }
+  t_near = t0;
+  return true;
+}
+
+template <class Node>
+double box_distance(const Node& n, const Eigen::Vector3d& q) {
+  return (n.lo - q).cwiseMax(q - n.hi).cwiseMax(0.0).squaredNorm();
+}
+
+}  // namespace
+
+TriangleTree::TriangleTree(const PolygonSoup& soup) {
+  const size_t n = soup.faces.size();
+  items_.resize(n);
+  for (size_t i = 0; i < n; ++i) {
+    const auto& f = soup.faces[i];
+    if (f.size() != 3)
+      throw InvalidInput("mesh", "triangle tree: face " + std::to_string(i) + " has " +
+                                     std::to_string(f.size()) + " corners");
+    const Eigen::Vector3d c =
+        (soup.points[size_t(f[0])] + soup.points[size_t(f[1])] + soup.points[size_t(f[2])]) / 3;
+    items_[i] = {{float(c.x()), float(c.y()), float(c.z())}, int32_t(i)};
+  }
+  nodes_.reserve(n / 2 + 1);
+  triangles_.resize(n);
+  normals_.resize(n);
+  corners_.resize(n);
+  if (n > 0) build(soup, 0, int32_t(n));
+  items_ = {};
+}
+
+Eigen::Vector3d TriangleTree::closest_point(const Eigen::Vector3d& q,
+                                            const Eigen::Vector3d* facing) const {
+  double best = std::numeric_limits<double>::infinity();
+  Eigen::Vector3d closest = q;
+  if (nodes_.empty()) return closest;
+  std::array<std::pair<int32_t, double>, 96> stack;
+  int top = 0;
+  stack[top++] = {0, box_distance(nodes_[0], q)};
+  while (top > 0) {
+    const auto [index, d] = stack[--top];
+    if (d >= best) continue;
+    const Node& node = nodes_[size_t(index)];
+    if (node.count > 0) {
+      for (int32_t i = node.first; i < node.first + node.count; ++i) {
+        if (facing && normals_[size_t(i)].dot(*facing) <= 0) continue;
+        const auto& t = triangles_[size_t(i)];
+        const Eigen::Vector3d x = closest_on_triangle(q, t[0], t[1], t[2]);
+        const double d2 = (x - q).squaredNorm();
+        if (d2 < best) {
+          best = d2;
+          closest = x;
+        }
+      }
+      continue;
+    }
+    const int32_t l = index + 1, r = node.first;  // left child follows its parent
+    const double dl = box_distance(nodes_[size_t(l)], q), dr = box_distance(nodes_[size_t(r)], q);
+    if (dl < dr) {
+      if (dr < best) stack[top++] = {r, dr};
+      if (dl < best) stack[top++] = {l, dl};
+    } else {
+      if (dl < best) stack[top++] = {l, dl};
+      if (dr < best) stack[top++] = {r, dr};
+    }
+  }
+  return closest;
+}
+
+double TriangleTree::first_hit(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t_max,
+                               int32_t skip) const {
+  double best = t_max;
+  if (nodes_.empty()) return best;
+  const Eigen::Vector3d inv = d.cwiseInverse();
+  std::array<std::pair<int32_t, double>, 96> stack;
+  int top = 0;
+  double t0 = 0;
+  if (!ray_box(nodes_[0], o, inv, best, t0)) return best;
+  stack[top++] = {0, t0};
+  while (top > 0) {
+    const auto [index, t_near] = stack[--top];
+    if (t_near >= best) continue;
+    const Node& node = nodes_[size_t(index)];
+    if (node.count > 0) {
+      for (int32_t i = node.first; i < node.first + node.count; ++i) {
+        const auto& c = corners_[size_t(i)];
+        if (c[0] == skip || c[1] == skip || c[2] == skip) continue;
+        const auto& t = triangles_[size_t(i)];
+        const Eigen::Vector3d e1 = t[1] - t[0], e2 = t[2] - t[0], p = d.cross(e2);
+        const double det = e1.dot(p);
+        if (std::abs(det) < 1e-20) continue;
+        const double f = 1 / det;
+        const Eigen::Vector3d s = o - t[0];
+        const double u = f * s.dot(p);
+        if (u < 0 || u > 1) continue;
+        const Eigen::Vector3d qv = s.cross(e1);
+        const double v = f * d.dot(qv);
+        if (v < 0 || u + v > 1) continue;
+        const double hit = f * e2.dot(qv);
+        if (hit > 0 && hit < best) best = hit;
+      }
+      continue;
+    }
+    const int32_t l = index + 1, r = node.first;
+    double tl = 0, tr = 0;
+    const bool hl = ray_box(nodes_[size_t(l)], o, inv, best, tl);
+    const bool hr = ray_box(nodes_[size_t(r)], o, inv, best, tr);
+    if (hl && hr && tl < tr) {
+      stack[top++] = {r, tr};
+      stack[top++] = {l, tl};
+    } else {
+      if (hl) stack[top++] = {l, tl};
+      if (hr) stack[top++] = {r, tr};
+    }
+  }
+  return best;
+}
+
+// Splits items [begin, end) at the median centroid along the longest axis of their centroids; a
+// leaf copies its triangles into triangles_ in tree order. Boxes are merged bottom-up.
+void TriangleTree::build(const PolygonSoup& soup, int32_t begin, int32_t end) {
+  const size_t index = nodes_.size();
+  nodes_.emplace_back();
+  if (end - begin <= 4) {
+    Eigen::Vector3d lo = Eigen::Vector3d::Constant(std::numeric_limits<double>::infinity());
+    Eigen::Vector3d hi = -lo;
+    for (int32_t i = begin; i < end; ++i) {
+      const auto& f = soup.faces[size_t(items_[size_t(i)].id)];
+      auto& t = triangles_[size_t(i)];
+      for (int c = 0; c < 3; ++c) {
+        const Eigen::Vector3d& p = soup.points[size_t(f[size_t(c)])];
+        t[size_t(c)] = p;
+        corners_[size_t(i)][size_t(c)] = f[size_t(c)];
+        lo = lo.cwiseMin(p);
+        hi = hi.cwiseMax(p);
+      }
+      normals_[size_t(i)] = (t[1] - t[0]).cross(t[2] - t[0]);
+    }
+    nodes_[index] = {lo, hi, begin, end - begin};
+    return;
+  }
+  float lo[3] = {items_[size_t(begin)].c[0], items_[size_t(begin)].c[1], items_[size_t(begin)].c[2]};
+  float hi[3] = {lo[0], lo[1], lo[2]};
+  for (int32_t i = begin; i < end; ++i)
+    for (int k = 0; k < 3; ++k) {
+      lo[k] = std::min(lo[k], items_[size_t(i)].c[k]);
+      hi[k] = std::max(hi[k], items_[size_t(i)].c[k]);
+    }
+  const int axis = hi[0] - lo[0] >= std::max(hi[1] - lo[1], hi[2] - lo[2]) ? 0
+                   : hi[1] - lo[1] >= hi[2] - lo[2]                         ? 1
+                                                                            : 2;
+  const int32_t mid = begin + (end - begin) / 2;
+  std::nth_element(items_.begin() + begin, items_.begin() + mid, items_.begin() + end,
+                   [axis](const Item& x, const Item& y) {
+                     return x.c[axis] < y.c[axis] || (x.c[axis] == y.c[axis] && x.id < y.id);
+                   });
+  build(soup, begin, mid);
+  const int32_t right = int32_t(nodes_.size());
+  build(soup, mid, end);
+  const Node& l = nodes_[index + 1];
+  const Node& r = nodes_[size_t(right)];
+  nodes_[index] = {l.lo.cwiseMin(r.lo), l.hi.cwiseMax(r.hi), right, 0};
+}
+
+}  // namespace angiomesh::mesh
