@@ -4,6 +4,8 @@
 #include "angiomesh/mesh/geometry.h"
 #include "angiomesh/util/error.h"
 
+#include <tbb/parallel_invoke.h>
+
 #include <algorithm>
 #include <limits>
 #include <string>
@@ -28,6 +30,11 @@ bool ray_box(const Node& n, const Eigen::Vector3d& o, const Eigen::Vector3d& inv
   return true;
 }
 
+// Nodes of the subtree over n items: a leaf holds up to 4, an inner node splits at n / 2.
+int32_t subtree_nodes(int32_t n) {
+  return n <= 4 ? 1 : 1 + subtree_nodes(n / 2) + subtree_nodes(n - n / 2);
+}
+
 template <class Node>
 double box_distance(const Node& n, const Eigen::Vector3d& q) {
   return (n.lo - q).cwiseMax(q - n.hi).cwiseMax(0.0).squaredNorm();
@@ -47,11 +54,11 @@ TriangleTree::TriangleTree(const PolygonSoup& soup) {
         (soup.points[size_t(f[0])] + soup.points[size_t(f[1])] + soup.points[size_t(f[2])]) / 3;
     items_[i] = {{float(c.x()), float(c.y()), float(c.z())}, int32_t(i)};
   }
-  nodes_.reserve(n / 2 + 1);
+  nodes_.resize(n > 0 ? size_t(subtree_nodes(int32_t(n))) : 0);
   triangles_.resize(n);
   normals_.resize(n);
   corners_.resize(n);
-  if (n > 0) build(soup, 0, int32_t(n));
+  if (n > 0) build(soup, 0, int32_t(n), 0);
   items_ = {};
 }
 
@@ -143,10 +150,12 @@ double TriangleTree::first_hit(const Eigen::Vector3d& o, const Eigen::Vector3d& 
 }
 
 // Splits items [begin, end) at the median centroid along the longest axis of their centroids; a
-// leaf copies its triangles into triangles_ in tree order. Boxes are merged bottom-up.
-void TriangleTree::build(const PolygonSoup& soup, int32_t begin, int32_t end) {
-  const size_t index = nodes_.size();
-  nodes_.emplace_back();
+// leaf copies its triangles into triangles_ in tree order. Node `index` is the subtree's root, its
+// left child the next node and its right child after the left subtree, so the node layout is
+// known before the subtrees are built, and large subtrees are built concurrently (the same tree
+// for any thread count). Boxes are merged bottom-up.
+void TriangleTree::build(const PolygonSoup& soup, int32_t begin, int32_t end, int32_t index) {
+  Node& node = nodes_[size_t(index)];
   if (end - begin <= 4) {
     Eigen::Vector3d lo = Eigen::Vector3d::Constant(std::numeric_limits<double>::infinity());
     Eigen::Vector3d hi = -lo;
@@ -162,7 +171,7 @@ void TriangleTree::build(const PolygonSoup& soup, int32_t begin, int32_t end) {
       }
       normals_[size_t(i)] = (t[1] - t[0]).cross(t[2] - t[0]);
     }
-    nodes_[index] = {lo, hi, begin, end - begin};
+    node = {lo, hi, begin, end - begin};
     return;
   }
   float lo[3] = {items_[size_t(begin)].c[0], items_[size_t(begin)].c[1], items_[size_t(begin)].c[2]};
@@ -180,12 +189,17 @@ void TriangleTree::build(const PolygonSoup& soup, int32_t begin, int32_t end) {
                    [axis](const Item& x, const Item& y) {
                      return x.c[axis] < y.c[axis] || (x.c[axis] == y.c[axis] && x.id < y.id);
                    });
-  build(soup, begin, mid);
-  const int32_t right = int32_t(nodes_.size());
-  build(soup, mid, end);
-  const Node& l = nodes_[index + 1];
+  const int32_t left = index + 1, right = left + subtree_nodes(mid - begin);
+  if (end - begin > 16384) {
+    tbb::parallel_invoke([&] { build(soup, begin, mid, left); },
+                         [&] { build(soup, mid, end, right); });
+  } else {
+    build(soup, begin, mid, left);
+    build(soup, mid, end, right);
+  }
+  const Node& l = nodes_[size_t(left)];
   const Node& r = nodes_[size_t(right)];
-  nodes_[index] = {l.lo.cwiseMin(r.lo), l.hi.cwiseMax(r.hi), right, 0};
+  node = {l.lo.cwiseMin(r.lo), l.hi.cwiseMax(r.hi), right, 0};
 }
 
 }  // namespace angiomesh::mesh

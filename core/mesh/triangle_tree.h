@@ -46,7 +46,7 @@ class TriangleTree {
     int32_t id;  // face
   };
 
-  void build(const PolygonSoup& soup, int32_t begin, int32_t end);
+  void build(const PolygonSoup& soup, int32_t begin, int32_t end, int32_t index);
 
   std::vector<Item> items_;  // only while building
   std::vector<std::array<Eigen::Vector3d, 3>> triangles_;  // tree order
