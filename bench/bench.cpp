@@ -151,10 +151,11 @@ nlohmann::json run_case(const std::string& name, const std::filesystem::path& da
       return {{"case", name}, {"skipped", "not found: " + input.path.string()}};
   }
   std::shared_ptr<const Volume> normalized;
-  std::shared_ptr<const PolygonSoup> conditioned, segmented, tubes;
+  std::shared_ptr<const PolygonSoup> isosurface, conditioned, segmented, tubes;
   pipeline::Callbacks callbacks;
   callbacks.artifact = [&](const pipeline::Artifact& a) {
     if (a.stage == "volume") normalized = a.volume;
+    if (a.stage == "isosurface") isosurface = a.mesh;
     if (a.stage == "conditioning") conditioned = a.mesh;
     if (a.stage == "segmentation") segmented = a.mesh;
     if (a.stage == "tubes") tubes = a.mesh;
@@ -181,6 +182,14 @@ nlohmann::json run_case(const std::string& name, const std::filesystem::path& da
                                {"quad_ratio", double(quads) / double(tubes->faces.size())},
                                {"hausdorff_to_conditioned", d.hausdorff_to_ref},
                                {"mean_to_conditioned", d.mean_to_ref}};
+    // Against the isosurface too, which does not depend on target_edge_length: runs at different
+    // edge lengths (an isotropic run coarse enough to match the anisotropic one's error) compare
+    // on one reference.
+    if (isosurface && !isosurface->faces.empty()) {
+      const auto di = mesh::distance(*tubes, *isosurface);
+      report["tubes_quality"]["hausdorff_to_isosurface"] = di.hausdorff_to_ref;
+      report["tubes_quality"]["mean_to_isosurface"] = di.mean_to_ref;
+    }
   }
   report["levelset_isosurface_seconds"] = ours_seconds;
   report["levelset_isosurface_cpu_seconds"] = ours_cpu;
