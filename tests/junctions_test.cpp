@@ -269,6 +269,8 @@ int64_t euler(const TriMesh& m) {
 struct PhantomPatches {
   std::vector<TriMesh> junctions;  // k >= 3
   std::vector<TriMesh> caps;       // endpoints, k = 1
+  std::vector<TriMesh> all;        // every junction and endpoint segment (k = 1 … 4)
+  double edge_length = 0;          // mm, the conditioning's target edge length (the pipeline's h)
 };
 
 PhantomPatches make_tree_patches() {
@@ -277,11 +279,14 @@ PhantomPatches make_tree_patches() {
   conditioning::Options co;
   co.voxel_size = p.volume.spacing.mean();
   co.check_self_intersections = false;
-  const TriMesh mesh = conditioning::run(isosurface::run(p.volume, ls).mesh, co).mesh;
+  const auto conditioned = conditioning::run(isosurface::run(p.volume, ls).mesh, co);
+  const TriMesh& mesh = conditioned.mesh;
   const auto seg = segmentation::run(mesh, skeleton::run(mesh).skeleton);
   PhantomPatches out;
+  out.edge_length = conditioned.stats.target_edge_length;
   for (size_t i = 0; i < seg.segments.size(); ++i) {
     const auto& s = seg.segments[i];
+    if (s.kind != segmentation::Kind::kTube) out.all.push_back(segmentation::extract(seg, int32_t(i)));
     if (s.kind == segmentation::Kind::kJunction && s.interfaces.size() >= 3)
       out.junctions.push_back(segmentation::extract(seg, int32_t(i)));
     if (s.kind == segmentation::Kind::kEndpoint && out.caps.size() < 2)
@@ -995,6 +1000,33 @@ TEST(JunctionMesher, TreePhantomsJunctionsAndCapsBecomeValidQuadMeshesOrSayWhyNo
   EXPECT_GE(valid, int64_t(all.size()) - 2) << "at most two phantom patches fail";
 }
 
+// At the pipeline's own edge length (the conditioning's, about the triangles' edge length) the
+// cross field puts −1/4 singularities one ring from an interface on the 4-interface junction
+// (three of its eight); rounded onto the interface's iso-line they collapsed their fan and the
+// junction was kept as triangles (quad ratio of the README demo 0.67). Every patch must mesh.
+TEST(JunctionMesher, TreePhantomsPatchesAllMeshValidlyAtThePipelinesEdgeLength) {
+  const auto& patches = tree_patches();
+  ASSERT_GT(patches.edge_length, 0);
+  ASSERT_GE(patches.all.size(), 8u) << "the tree phantom has junctions and endpoint caps";
+  bool four_interfaces = false;
+  for (size_t i = 0; i < patches.all.size(); ++i) {
+    const auto& m = patches.all[i];
+    const std::string name = "tree patch " + std::to_string(i) + " (" +
+                             std::to_string(junctions::boundary_loops(m).size()) + " interfaces)";
+    four_interfaces |= junctions::boundary_loops(m).size() == 4;
+    const auto c = check_mesh(m, patches.edge_length);
+    print_mesh(name, m, c, patches.edge_length);
+    EXPECT_EQ(c.result.failure, "") << name << " must mesh validly at h = the pipeline's";
+    EXPECT_EQ(c.result.stats.attempts, 1)
+        << name << " meshes at h itself, without the retry: " << c.result.stats.first_failure;
+    if (!c.result.failure.empty()) continue;
+    expect_valid_junction_mesh(name, m, c, patches.edge_length, 0.35);
+    EXPECT_EQ(mesh::report(mesh::to_soup(c.result.mesh), nullptr, {false}).inverted_faces, 0)
+        << name << ": no concave quad (the pipeline's own check)";
+  }
+  EXPECT_TRUE(four_interfaces) << "the 4-interface junction is among the patches";
+}
+
 // An index +1/2 singularity (the cone's apex) is an integer point in only two quads, with two
 // corners of ≈ 180° that invert once flat in 3D (the most common failure on the paper-scale
 // phantom's small caps); the extraction merges the two quads.
@@ -1040,6 +1072,65 @@ TEST(JunctionMesher, EdgeLengthSweepGivesValidMeshesOrAFailure) {
   std::printf("[ junctions ] edge length sweep: %lld of %lld valid\n", (long long)valid,
               (long long)total);
   EXPECT_GE(2 * valid, total) << "most of the sweep is valid";
+}
+
+// The 4-hole sphere at h = diagonal/7 folds at h (a trace gets stuck); the retry at 0.9·h meshes
+// it, and the stats say so.
+TEST(JunctionMesher, RetriesOnceAtAFinerEdgeLengthWhenTheFirstAttemptFails) {
+  const auto patches = built_patches();
+  const auto it = std::find_if(patches.begin(), patches.end(),
+                               [](const NamedPatch& p) { return p.name == "four_holes"; });
+  ASSERT_NE(it, patches.end());
+  const double h = bbox_diagonal(it->mesh) / 7;
+  const auto c = check_mesh(it->mesh, h);
+  print_mesh("four_holes h = diagonal/7", it->mesh, c, h);
+  EXPECT_EQ(c.result.stats.attempts, 2) << "the first attempt fails at this h";
+  EXPECT_NE(c.result.stats.first_failure, "") << "and says why";
+  EXPECT_DOUBLE_EQ(c.result.stats.edge_length,
+                   junctions::JunctionOptions{}.retry_edge_length_scale * h);
+  junctions::JunctionOptions no_retry;
+  no_retry.target_edge_length = h;
+  no_retry.retry_max_faces = 0;
+  const auto once =
+      junctions::mesh_junction(it->mesh, junctions::boundary_loops(it->mesh), no_retry);
+  EXPECT_NE(once.failure, "") << "without the retry the patch fails";
+  EXPECT_EQ(once.stats.attempts, 1);
+  expect_valid_junction_mesh("four_holes h = diagonal/7 (retried)", it->mesh, c, h, 0.6);
+  // A patch that meshes at once is not retried.
+  const auto& hemisphere = patches.front();
+  const double h0 = bbox_diagonal(hemisphere.mesh) / 10;
+  const auto first = check_mesh(hemisphere.mesh, h0);
+  EXPECT_EQ(first.result.failure, "") << hemisphere.name;
+  EXPECT_EQ(first.result.stats.attempts, 1) << hemisphere.name;
+  EXPECT_EQ(first.result.stats.edge_length, h0) << hemisphere.name;
+}
+
+// The apex of a cone sharper than ~20° carries an index +3/4 singularity: an integer point of
+// valence 1 whose edge dangles into the face around it, which then passed its neighbour twice
+// ("a face passes … twice", a failure). The extraction drops the dangling edge.
+TEST(QuadExtraction, DropsTheDanglingEdgeOfAThreeQuarterSingularity) {
+  int64_t three_quarters = 0;
+  for (const double degrees : {10.0, 12.0, 15.0, 18.0}) {
+    const TriMesh m = cone(8, degrees * kPi / 180);
+    const std::string name = "cone " + std::to_string(int(degrees)) + "°";
+    const auto field = junctions::cross_field(m);
+    if (std::none_of(field.singularities.begin(), field.singularities.end(),
+                     [](const auto& s) { return s.quarter_turns == 3; }))
+      continue;
+    ++three_quarters;
+    const double h = 0.1;
+    const auto c = check_mesh(m, h);
+    print_mesh(name, m, c, h);
+    EXPECT_EQ(c.result.failure.find("twice"), std::string::npos)
+        << name << ": no face through one point twice";
+    // The quads around the apex are a manifold disk (the apex quad may still be inverted in 3D:
+    // the retry does not help on a cone this sharp).
+    EXPECT_GT(c.result.stats.faces, 0) << name;
+    EXPECT_EQ(c.non_quads, 0) << name;
+    EXPECT_TRUE(c.manifold) << name;
+    EXPECT_EQ(c.euler, 1) << name << ": a disk";
+  }
+  EXPECT_GT(three_quarters, 0) << "some cone apex has an index 3/4 singularity";
 }
 
 TEST(JunctionMesher, IsDeterministicAndThreadSafe) {
@@ -1101,7 +1192,14 @@ TEST(JunctionMesher, RejectsBadInput) {
   EXPECT_NO_THROW(junctions::mesh_junction(square, torus_like, o)) << "a disk is a sphere with "
                                                                       "one hole";
   const auto stats = junctions::to_json(junctions::mesh_junction(m, loops, o).stats);
-  EXPECT_TRUE(stats.contains("hausdorff") && stats.contains("quads"));
+  EXPECT_TRUE(stats.contains("hausdorff") && stats.contains("quads") &&
+              stats.contains("attempts"));
+  auto bad = o;
+  bad.retry_edge_length_scale = 0;
+  EXPECT_THROW(junctions::mesh_junction(m, loops, bad), InvalidInput) << "retry scale 0";
+  bad = o;
+  bad.retry_max_faces = -1;
+  EXPECT_THROW(junctions::mesh_junction(m, loops, bad), InvalidInput) << "retry_max_faces < 0";
 }
 
 }  // namespace

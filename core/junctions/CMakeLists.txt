@@ -7,3 +7,9 @@ angiomesh_module(junctions
   SOURCES cross_field.cpp cut_graph.cpp parametrisation.cpp quad_extraction.cpp junction_mesher.cpp
   DEPS angiomesh::mesh angiomesh::util
   PRIVATE_DEPS Eigen3::Eigen spdlog::spdlog nlohmann_json::nlohmann_json)
+
+# A developer's tool, not built by default: meshes the junction patches of a segmented mesh (the
+# pipeline's --intermediates 06-segmentation.ply) one by one and prints what the mesher did.
+add_executable(junction_probe EXCLUDE_FROM_ALL junction_probe.cpp)
+target_link_libraries(junction_probe PRIVATE angiomesh::junctions angiomesh::mesh)
+angiomesh_target(junction_probe)

@@ -80,6 +80,13 @@ void check_input(const TriMesh& patch, const std::vector<std::vector<int32_t>>& 
     throw InvalidInput("junctions", "stiffening_iterations " +
                                         std::to_string(options.stiffening_iterations) +
                                         " is outside [0, 100]");
+  if (!(options.retry_edge_length_scale > 0 && options.retry_edge_length_scale <= 1))
+    throw InvalidInput("junctions", "retry_edge_length_scale " +
+                                        std::to_string(options.retry_edge_length_scale) +
+                                        " is outside (0, 1]");
+  if (options.retry_max_faces < 0)
+    throw InvalidInput("junctions", "retry_max_faces " + std::to_string(options.retry_max_faces) +
+                                        " is negative");
   if (patch.n_faces() == 0) throw InvalidInput("junctions", "the junction patch has no faces");
   for (auto v : patch.vertices())
     if (!patch.is_manifold(v))
@@ -139,27 +146,6 @@ double point_segment_distance(const Vector3d& p, const Vector3d& a, const Vector
   const double t = std::clamp(e.squaredNorm() > 0 ? (p - a).dot(e) / e.squaredNorm() : 0.0, 0.0,
                               1.0);
   return (p - (a + t * e)).norm();
-}
-
-// The patch with every chord split at its midpoint: an interior edge whose two ends are boundary
-// vertices. A triangle with three boundary corners (an ear of two boundary edges, or a triangle
-// on a chord) has all three on the interface's iso-line, since every interface is one iso-line of
-// the map; its uv image is degenerate and the loop can fold back over it (the phantom tree's
-// 4-interface junction has such ears). After the split every triangle has an interior corner.
-// Boundary vertices, boundary halfedges and the geometry are unchanged; new vertices come last.
-TriMesh split_chords(const TriMesh& patch) {
-  TriMesh m = patch;
-  std::vector<OpenMesh::EdgeHandle> chords;
-  for (auto e : m.edges())
-    if (!m.is_boundary(e) && m.is_boundary(m.from_vertex_handle(m.halfedge_handle(e, 0))) &&
-        m.is_boundary(m.to_vertex_handle(m.halfedge_handle(e, 0))))
-      chords.push_back(e);
-  for (auto e : chords) {
-    const auto h = m.halfedge_handle(e, 0);
-    const auto mid = (m.point(m.from_vertex_handle(h)) + m.point(m.to_vertex_handle(h))) * 0.5;
-    m.split(e, m.add_vertex(mid));
-  }
-  return m;
 }
 
 class Mesher {
@@ -384,6 +370,12 @@ class Mesher {
     if (s.inverted_faces > 0)
       return fail(std::to_string(s.inverted_faces) +
                   " faces are inverted (scaled Jacobian ≤ 0 against the patch normal)");
+    // A concave quad passes the test against the patch normal; the final mesh's report (a corner
+    // with scaled Jacobian ≤ 0 against the quad's own Newell normal) would reject it.
+    if (const auto concave = mesh::report(mesh::to_soup(m), nullptr, {false}).inverted_faces;
+        concave > 0)
+      return fail(std::to_string(concave) + " quads are concave or inverted (a corner's scaled "
+                  "Jacobian ≤ 0 against the quad's normal)");
     size_t mesh_boundary = 0;
     for (auto h : m.halfedges()) mesh_boundary += m.is_boundary(h);
     if (mesh_boundary != size_t(s.boundary_vertices))
@@ -428,7 +420,26 @@ class Mesher {
 
 JunctionMesh mesh_junction(const TriMesh& patch, const std::vector<std::vector<int32_t>>& loops,
                            const JunctionOptions& options) {
-  return Mesher(patch, loops, options).run();
+  const auto t0 = std::chrono::steady_clock::now();
+  JunctionMesh first = Mesher(patch, loops, options).run();
+  first.stats.edge_length = options.target_edge_length;
+  if (first.failure.empty() || int64_t(patch.n_faces()) > options.retry_max_faces) return first;
+  // One retry at a slightly finer h: measured on the phantoms and AVM, it meshes about a fifth
+  // of the patches whose first attempt fails (bumpy caps, clustered singularities), where the
+  // greedy rounding at h took a folding path.
+  JunctionOptions retry = options;
+  retry.target_edge_length = options.target_edge_length * options.retry_edge_length_scale;
+  JunctionMesh second = Mesher(patch, loops, retry).run();
+  second.stats.attempts = 2;
+  second.stats.edge_length = retry.target_edge_length;
+  second.stats.first_failure = first.failure;
+  second.stats.parametrisation_seconds += first.stats.parametrisation_seconds;
+  second.stats.seconds =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  if (!second.failure.empty())
+    second.failure = fmt::format("{}; at {:g}·h: {}", first.failure,
+                                 options.retry_edge_length_scale, second.failure);
+  return second;
 }
 
 std::vector<std::vector<int32_t>> boundary_loops(const TriMesh& patch) { return loops_of(patch); }
@@ -446,7 +457,26 @@ nlohmann::json to_json(const JunctionStats& s) {
           {"hausdorff", s.hausdorff},
           {"parametrisation_seconds", s.parametrisation_seconds},
           {"relax_iterations", s.relax_iterations},
+          {"attempts", s.attempts},
+          {"edge_length", s.edge_length},
+          {"first_failure", s.first_failure},
           {"seconds", s.seconds}};
+}
+
+// patch_internal.h.
+TriMesh split_chords(const TriMesh& patch) {
+  TriMesh m = patch;
+  std::vector<OpenMesh::EdgeHandle> chords;
+  for (auto e : m.edges())
+    if (!m.is_boundary(e) && m.is_boundary(m.from_vertex_handle(m.halfedge_handle(e, 0))) &&
+        m.is_boundary(m.to_vertex_handle(m.halfedge_handle(e, 0))))
+      chords.push_back(e);
+  for (auto e : chords) {
+    const auto h = m.halfedge_handle(e, 0);
+    const auto mid = (m.point(m.from_vertex_handle(h)) + m.point(m.to_vertex_handle(h))) * 0.5;
+    m.split(e, m.add_vertex(mid));
+  }
+  return m;
 }
 
 }  // namespace angiomesh::junctions

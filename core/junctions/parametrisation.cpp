@@ -12,6 +12,7 @@
 #include <chrono>
 #include <cmath>
 #include <map>
+#include <numeric>
 #include <optional>
 #include <set>
 #include <tuple>
@@ -189,7 +190,10 @@ class Parametriser {
       elim_ = equalities;
       out_.rounded = 0;
       solve();
-      if (pass == 0) out_.relaxed_energy = energy();
+      if (pass == 0) {
+        out_.relaxed_energy = energy();
+        separations();
+      }
       if (options_.rounding == Rounding::kNone) break;
       // MIQ's greedy mixed-integer rounding, many quantities per solve: interfaces first; if that
       // leaves a quantity at a fraction (the parity of the interfaces decides a singularity's
@@ -383,6 +387,14 @@ class Parametriser {
       const int32_t b = wedge(f, mesh_.to_vertex_handle(h));
       add_equality(Row{{uv(a, c), 1.0}, {uv(b, c), -1.0}}, 0);
       add_quantity(uv(a, c), 0);
+      boundary_coordinates_.resize(size_t(wedges_), 0);
+      boundary_coordinates_[size_t(a)] |= char(1 << c);
+      boundary_coordinates_[size_t(b)] |= char(1 << c);
+      if (iso_line_.empty()) {
+        iso_line_.resize(size_t(variables_));
+        std::iota(iso_line_.begin(), iso_line_.end(), 0);
+      }
+      iso_line_[size_t(iso_line(uv(a, c)))] = iso_line(uv(b, c));
     }
   }
 
@@ -405,6 +417,71 @@ class Parametriser {
     out_.integer_quantities = int64_t(quantities_.size());
     is_quantity_.assign(size_t(variables_), 0);
     for (int32_t var : quantities_) is_quantity_[size_t(var)] = 1;
+  }
+
+  // An interior singular vertex next to an interface (one ring away: about one quad edge when the
+  // triangles are as long as the quads) has its relaxed coordinate across that interface's
+  // iso-line less than a unit from it; rounded onto the iso-line, the fan between the two
+  // collapses or folds. For every face around a singular wedge and every interface corner of that
+  // face whose iso-line is coordinate c (both wedges then share the face's chart), the singular
+  // coordinate must stay at least one unit on the side where the relaxed solution has it. Stored
+  // both ways, so that whichever of the two is rounded second respects the other. Only −1/4
+  // singularities: a +1/4 one next to an interface is a corner of the quad layout, and forcing it
+  // a unit inward pushed the interface out and folded (AVM caps).
+  void separations() {
+    separation_.assign(size_t(variables_), {});
+    if (boundary_coordinates_.empty()) return;
+    std::vector<char> singular(mesh_.n_vertices(), 0);
+    for (const auto& s : cut_.field.singularities)
+      if (!s.on_boundary && s.quarter_turns < 0) singular[size_t(s.vertex)] = 1;
+    for (auto f : mesh_.faces()) {
+      std::array<int32_t, 3> w;
+      for (size_t k = 0; k < 3; ++k) w[k] = cut_.corner_wedge[3 * size_t(f.idx()) + k];
+      for (int32_t s : w) {
+        if (!singular[size_t(cut_.wedge_vertex[size_t(s)])]) continue;
+        for (int32_t b : w)
+          for (int c = 0; c < 2; ++c) {
+            if (b == s || !(boundary_coordinates_[size_t(b)] & (1 << c))) continue;
+            const double d = x_[uv(s, c)] - x_[uv(b, c)];
+            if (std::abs(d) < 1e-9) continue;
+            const int32_t side = d > 0 ? 1 : -1;
+            auto add = [&](int32_t var, int32_t other, int32_t sign) {
+              auto& list = separation_[size_t(var)];
+              if (std::find(list.begin(), list.end(), std::pair(other, sign)) == list.end())
+                list.emplace_back(other, sign);
+            };
+            add(uv(s, c), uv(b, c), side);
+            add(iso_line(uv(b, c)), uv(s, c), -side);
+          }
+      }
+    }
+  }
+
+  // The integer for variable var nearest to value that keeps var ≥ 1 unit on its side of every
+  // determined separation partner (see separations()); `value` rounded if there is none.
+  // An interface coordinate looks its partners up by its iso-line: whichever of the line's
+  // quantities is rounded first fixes the line.
+  double separated_integer(int32_t var, double value) {
+    double n = std::round(value);
+    if (separation_.empty()) return n;
+    auto keep_off = [&](int32_t key) {
+      for (const auto& [other, side] : separation_[size_t(key)]) {
+        if (!elim_->determined(other)) continue;
+        const double o = elim_->constant(other);
+        if ((n - o) * side < 1) n = o + side;
+      }
+    };
+    keep_off(var);
+    if (!iso_line_.empty() && iso_line(var) != var) keep_off(iso_line(var));
+    return n;
+  }
+
+  // The representative of the interface iso-line variable var is on (var itself if none).
+  int32_t iso_line(int32_t var) {
+    if (iso_line_.empty()) return var;
+    while (iso_line_[size_t(var)] != var)
+      var = iso_line_[size_t(var)] = iso_line_[size_t(iso_line_[size_t(var)])];
+    return var;
   }
 
   // Least squares in the free variables y, x = P y + q: (AP)ᵀ(AP) y = (AP)ᵀ(b − Aq).
@@ -573,6 +650,8 @@ class Parametriser {
     const double value = before.value(var, x_before);
     const double chosen = elim_->constant(var);
     const double nearest = std::round(value);
+    // A rounding kept off an interface (separated_integer) is not undone.
+    if (chosen != nearest && chosen == separated_integer(var, value)) return;
     const double other = chosen != nearest ? nearest : value >= nearest ? nearest + 1 : nearest - 1;
     const auto score = [&] { return std::tuple(implied_fractions(), flips(), energy()); };
     const auto first = score();
@@ -593,11 +672,11 @@ class Parametriser {
   int64_t round_quantity(int32_t q, int64_t fractional_before) {
     const int32_t var = quantities_[size_t(q)];
     const double value = elim_->value(var, x_);
-    const double nearest = std::round(value);
+    const double nearest = separated_integer(var, value);
     elim_->add(Row{{var, 1.0}}, nearest);
     ++out_.rounded;
     const int64_t fractional = touched_fractions();
-    if (fractional == 0) return fractional_before;
+    if (fractional == 0 || nearest != std::round(value)) return fractional_before;
     const double step = value >= nearest ? 1.0 : -1.0;
     elim_->shift_last(step);
     const int64_t other = touched_fractions();
@@ -678,6 +757,12 @@ class Parametriser {
   std::vector<int32_t> quantities_;                 // variables that must be integers
   std::vector<int32_t> priority_;                   // per quantity: rounding class, 0 first
   std::vector<char> is_quantity_;                   // per variable: 1 if it must be an integer
+  std::vector<char> boundary_coordinates_;  // per wedge: bit c set if an interface fixes coord c
+  std::vector<int32_t> iso_line_;  // per variable: union-find of the interface coordinates that
+                                   // are equal along a chain of boundary edges
+  // Per variable: (partner, side): the variable must be an integer ≥ 1 unit from the partner on
+  // that side ((x − partner)·side ≥ 1); singular coordinates beside interface iso-lines.
+  std::vector<std::vector<std::pair<int32_t, int32_t>>> separation_;
   Eigen::VectorXd x_;
   std::vector<double> stiffness_;  // #F, the weight of each face's energy (MIQ's stiffening)
 };

@@ -29,7 +29,10 @@
 // singularity its cut ends at can imply a half-integer singularity, t = (I − R^r)·x_s). A rounding
 // that leaves an already-determined integer quantity fractional takes the other neighbouring
 // integer (a constant shift of the last elimination, no re-elimination); if fractions remain, the
-// pass is repeated with the singularities first and the better order kept. If (u, v) folds, up to
+// pass is repeated with the singularities first and the better order kept. An interior −1/4
+// singular coordinate and the iso-line of an interface corner of a face around it round at least
+// one unit apart, on the side of the relaxed solution (rounded onto the iso-line, the fan between
+// them collapses: a singularity one ring from an interface). If (u, v) folds, up to
 // 5 re-solves with stiffened faces keep the integers; then the whole rounding is re-run with the
 // stiffened weights (MIQ's local stiffening), up to stiffening_iterations times and until 150
 // solves; the least folded pass is returned.

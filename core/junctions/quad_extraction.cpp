@@ -109,6 +109,8 @@ class Extractor {
       trace_iso_lines();    // one half-edge per direction, to the next integer point
       check_reverses();     // every half-edge's reverse traces back to it
       walk_faces();         // next = clockwise after the reverse
+      removed_.assign(points_.size(), 0);
+      dissolve_valence_one();  // an index-3/4 singularity: its dangling edge goes
       dissolve_valence_two();  // an index-1/2 singularity: its two quads become one
       build_mesh();
     } catch (const Failure& f) {
@@ -604,6 +606,39 @@ class Extractor {
       }
   }
 
+  // An interior point p in one face only, as (…, q, p, q, …): the integer point of an index +3/4
+  // singularity (the apex of a cone sharper than ~20°, on the smallest endpoint caps), a vertex of
+  // valence 1 whose one edge dangles into the face around it. The face would pass q twice, which
+  // no mesh can hold; the dangling edge and p are dropped ((…, q, …)). If that leaves a face of
+  // two sides (q, x) — the quad (q, p, q, x) — it goes too, and the faces beside it meet across
+  // one edge q–x; the singularity is then inside the faces around q.
+  void dissolve_valence_one() {
+    std::vector<int32_t> count(points_.size(), 0);
+    for (const auto& f : faces_)
+      for (int32_t v : f) ++count[size_t(v)];
+    std::vector<char> dead(faces_.size(), 0);
+    for (size_t i = 0; i < faces_.size(); ++i) {
+      auto& f = faces_[i];
+      for (size_t j = 0; j < f.size() && f.size() >= 3;) {
+        const size_t n = f.size();
+        const int32_t p = f[j], q = f[(j + n - 1) % n];
+        if (points_[size_t(p)].boundary || count[size_t(p)] != 1 || f[(j + 1) % n] != q) {
+          ++j;
+          continue;
+        }
+        removed_[size_t(p)] = 1;
+        const size_t next = (j + 1) % n;  // drop p and the second q, then look again from 0
+        f.erase(f.begin() + long(std::max(j, next)));
+        f.erase(f.begin() + long(std::min(j, next)));
+        j = 0;
+      }
+      // A 2-gon (q, x) goes: its neighbours across q → x and x → q name the same two points,
+      // so they now share one edge.
+      if (f.size() == 2) dead[i] = 1;
+    }
+    erase_faces(dead);
+  }
+
   // An interior point in exactly two quads (p, a, b, c) and (p, c, d, a) — the integer point of an
   // index +1/2 singularity (the cross field puts one on small, strongly curved caps) — has two
   // corners of ≈ 180°, which invert once the quads are flat in 3D. The two quads become
@@ -613,9 +648,8 @@ class Extractor {
     for (size_t i = 0; i < faces_.size(); ++i)
       for (int32_t v : faces_[i]) incident[size_t(v)].push_back(i);
     std::vector<char> dead(faces_.size(), 0);
-    removed_.assign(points_.size(), 0);
     for (size_t p = 0; p < points_.size(); ++p) {
-      if (points_[p].boundary || incident[p].size() != 2) continue;
+      if (removed_[p] || points_[p].boundary || incident[p].size() != 2) continue;
       const size_t i = incident[p][0], j = incident[p][1];
       if (i == j || dead[i] || dead[j] || faces_[i].size() != 4 || faces_[j].size() != 4) continue;
       auto from_p = [&](std::vector<int32_t> f) {
@@ -631,6 +665,11 @@ class Extractor {
         for (auto& k : incident[size_t(v)])
           if (k == j) k = i;
     }
+    erase_faces(dead);
+  }
+
+  // Removes the faces flagged in `dead`, keeping the others in order.
+  void erase_faces(const std::vector<char>& dead) {
     size_t kept = 0;
     for (size_t i = 0; i < faces_.size(); ++i)
       if (!dead[i]) {
