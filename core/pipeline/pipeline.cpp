@@ -607,8 +607,11 @@ assembly::Piece triangles_tube_piece(const segmentation::Result& seg, int32_t se
 // are the MIQ junction's boundary vertices there (stage 7), or the loop's own vertices where the
 // junction kept its triangles. A tube that has neither a valid quad mesh nor triangles that can
 // meet its MIQ neighbours adds those neighbours' patches to `demote` (junction_fallback=triangles)
-// and is left out of s.pieces; otherwise that is an InternalError.
+// and is left out of s.pieces; otherwise that is an InternalError. Tubes in `isotropic_tubes`
+// crossed another piece at the chosen anisotropy and are meshed with rings e_target apart; those
+// in `crossing_tubes` crossed another piece at anisotropy 1 too and keep their triangles.
 nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<int32_t>& demote,
+                                const std::set<int32_t>& isotropic_tubes,
                                 const std::set<int32_t>& crossing_tubes) {
   const auto& seg = s.segmentation;
   std::vector<tubes::Tube> inputs;
@@ -669,22 +672,29 @@ nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<i
   double tube_before = 0, tube_after = 0;  // per-tube means summed: the mean over tubes
   int64_t meshed_tubes = 0;
   nlohmann::json kept_list = nlohmann::json::array();
-  int64_t isotropic = 0;
+  int64_t isotropic = 0, isotropic_for_crossings = 0;
   for (size_t t = 0; t < meshed.size(); ++t) {
     const auto& in = inputs[t];
     // A tube mesh with an inverted quad or faces that cross each other (a bend much sharper than
     // the ring spacing, a wall pinched by a touching vessel) is not handed on. It is meshed again
     // with rings e_target apart (anisotropy 1), which follows a sharp bend; if that is unusable
     // too, the tube keeps its conditioned triangles, and the stats name it.
-    auto check = mesh::report(mesh::to_soup(meshed[t].mesh), nullptr, {false});
+    tubes::Options isotropic_options = o;
+    isotropic_options.anisotropy = 1;
     const bool crosses_another = crossing_tubes.count(segment_of[t]) > 0;
+    bool isotropic_tube = false;
+    if (!crosses_another && o.anisotropy > 1 && isotropic_tubes.count(segment_of[t])) {
+      meshed[t] = tubes::mesh_tube(in, isotropic_options, ctx);
+      isotropic_tube = true;
+      ++isotropic_for_crossings;
+    }
+    auto check = mesh::report(mesh::to_soup(meshed[t].mesh), nullptr, {false});
     const auto unusable = [&](const mesh::Report& r, const tubes::TubeStats& st) {
       return crosses_another || r.inverted_faces > 0 || r.degenerate_faces > 0 ||
              st.self_intersections > 0;
     };
-    if (unusable(check, meshed[t].stats) && !crosses_another && o.anisotropy > 1) {
-      tubes::Options isotropic_options = o;
-      isotropic_options.anisotropy = 1;
+    if (unusable(check, meshed[t].stats) && !crosses_another && !isotropic_tube &&
+        o.anisotropy > 1) {
       auto again = tubes::mesh_tube(in, isotropic_options, ctx);
       const auto again_check = mesh::report(mesh::to_soup(again.mesh), nullptr, {false});
       if (!unusable(again_check, again.stats)) {
@@ -752,6 +762,7 @@ nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<i
           {"kept_as_triangles", kept},
           {"kept_as_triangles_segments", kept_list},
           {"remeshed_isotropic", isotropic},
+          {"remeshed_isotropic_for_crossings", isotropic_for_crossings},
           {"quads", quads},
           {"triangles", triangles},
           {"rings", rings},
@@ -827,33 +838,40 @@ Crossings crossing_pieces(const State& s) {
 // Then the re-meshed pieces are checked against each other and against the conditioned ones
 // (vessels lying against each other, a tube's chord cutting into its neighbour junction): a tube
 // that crosses another piece keeps its triangles, and so, under junction_fallback=triangles, does
-// an MIQ junction; the tubes are meshed again, for at most kCrossingRounds rounds.
+// an MIQ junction; the tubes are meshed again, for at most kCrossingRounds rounds. A tube that
+// crosses another piece is first meshed again with rings e_target apart (anisotropy 1), which
+// follow the wall more closely than chords s·e_target long; only if it still crosses does it keep
+// its triangles.
 nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) {
-  constexpr int kCrossingRounds = 3;
+  constexpr int kCrossingRounds = 4;
   nlohmann::json demoted = nlohmann::json::array();
   nlohmann::json demoted_for_crossings = nlohmann::json::array();
-  std::set<int32_t> crossing_tubes;
+  std::set<int32_t> isotropic_tubes, crossing_tubes;
   int64_t crossing_pairs_found = 0;
   int rounds = 0;
   for (;;) {
     const size_t junction_pieces = s.pieces.size();  // stage 7's pieces come first
     std::vector<int32_t> demote;
-    nlohmann::json stats = mesh_tube_pieces(s, ctx, demote, crossing_tubes);
+    nlohmann::json stats = mesh_tube_pieces(s, ctx, demote, isotropic_tubes, crossing_tubes);
     bool crossing_demotion = false;
     if (demote.empty() && rounds < kCrossingRounds) {
       ctx.cancel.throw_if_cancelled("tubes");
       const Crossings c = crossing_pieces(s);
       if (rounds == 0) crossing_pairs_found = c.pairs;
       ++rounds;
-      const size_t before = crossing_tubes.size();
-      crossing_tubes.insert(c.tubes.begin(), c.tubes.end());
+      const size_t before = crossing_tubes.size() + isotropic_tubes.size();
+      for (int32_t t : c.tubes) {
+        if (s.params.anisotropy > 1 && isotropic_tubes.insert(t).second) continue;
+        crossing_tubes.insert(t);
+      }
       if (s.params.junction_fallback == JunctionFallback::kTriangles)
         demote.assign(c.patches.begin(), c.patches.end());
       crossing_demotion = !demote.empty();
-      if (crossing_tubes.size() == before && demote.empty() && c.pairs > 0)
+      const bool changed = crossing_tubes.size() + isotropic_tubes.size() != before;
+      if (!changed && demote.empty() && c.pairs > 0)
         spdlog::warn("tubes: {} crossing face pairs left between pieces that cannot fall back",
                      c.pairs);
-      if (crossing_tubes.size() != before && demote.empty()) {
+      if (changed && demote.empty()) {
         s.pieces.resize(junction_pieces);
         continue;
       }
