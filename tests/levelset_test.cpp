@@ -223,5 +223,46 @@ TEST(LevelsetTest, MergesFrontsOfSeveralSeedsIntoOneObject) {
   EXPECT_GT(r.blocked, 0) << "the second meeting would close the ring and is blocked";
 }
 
+// Two bright balls far apart (radius 6 and 4 voxels) with a smooth partial-volume profile.
+Volume two_balls(double spacing = 0.5) {
+  Volume v;
+  v.dims = {44, 24, 24};
+  v.spacing = Eigen::Vector3d::Constant(spacing);
+  v.data.resize(static_cast<size_t>(v.voxel_count()));
+  for (int64_t k = 0; k < v.dims[2]; ++k)
+    for (int64_t j = 0; j < v.dims[1]; ++j)
+      for (int64_t i = 0; i < v.dims[0]; ++i) {
+        const Eigen::Vector3d p{double(i), double(j), double(k)};
+        const double d = std::min((p - Eigen::Vector3d(11, 12, 12)).norm() - 6,
+                                  (p - Eigen::Vector3d(32, 12, 12)).norm() - 4);
+        v.at(i, j, k) = static_cast<float>(0.5 - 0.5 * std::tanh(d));
+      }
+  return v;
+}
+
+TEST(LevelsetTest, KeepsTheLargestObjectWhenFrontsOfSeveralSeedsNeverMeet) {
+  const Volume v = two_balls();
+  levelset::Options o;
+  o.level = 0.05;  // the balls fill long before a front could cross 8 voxels of background
+  const Eigen::Vector3i big(11, 12, 12), small(32, 12, 12);
+  const auto r = levelset::run(v, {small, big}, o);
+  EXPECT_EQ(r.components, 2) << "each seed's front is an object of its own";
+  EXPECT_EQ(r.merges, 0);
+  int64_t in_big = 0, in_small = 0;
+  for (int64_t k = 0; k < v.dims[2]; ++k)
+    for (int64_t j = 0; j < v.dims[1]; ++j)
+      for (int64_t i = 0; i < v.dims[0]; ++i)
+        if (r.inside[v.index(i, j, k)]) ++(i < 22 ? in_big : in_small);
+  EXPECT_GT(in_big, 500) << "the larger ball is the object";
+  EXPECT_EQ(in_small, 0) << "the smaller front is reported, not kept";
+  EXPECT_EQ(in_big, r.conquered);
+  const auto swapped = levelset::run(v, {big, small}, o);
+  EXPECT_EQ(swapped.inside, r.inside) << "the seeds' order does not matter";
+  EXPECT_EQ(swapped.arrival, r.arrival);
+  const auto twice = levelset::run(v, {big, big}, o);
+  EXPECT_EQ(twice.components, 1) << "a seed given twice is one seed";
+  EXPECT_EQ(twice.inside, r.inside);
+}
+
 }  // namespace
 }  // namespace angiomesh

@@ -214,10 +214,13 @@ class Divider {
   uint64_t magic_ = 0;
 };
 
-// The march of paper §2.1 on the Freudenthal triangulation; see levelset.h. Per voxel one 8-byte
-// cell {η, state | label << 2}, so a neighbour's state and arrival time share a cache line; cells
-// start zeroed (free, no label) without touching memory. η is meaningful only where state is not
-// free; labels are 1-based (0 = none).
+// The march of paper §2.1 on the Freudenthal triangulation; see levelset.h. It works in the result
+// arrays themselves: η in `arrival` (+inf: not reached) and the voxel state in `inside` (free,
+// front, conquered, blocked; turned into 0/1 at the end). Fresh memory is expensive on the virtual
+// machines this runs on (faulting in a 2 MiB huge page costs several times writing it once it is
+// mapped), so the march keeps no volume-sized array of its own: 8 bytes per voxel fewer to fault.
+// Labels (1-based, 0 = none) are kept per conquered voxel only when there are several seeds; with
+// one seed every conquered voxel has label 1.
 class Marcher {
  public:
   Marcher(const Volume& volume, const Options& options, const StageContext& context)
@@ -238,23 +241,26 @@ class Marcher {
       for (int a = 0; a < 3; ++a) weight_[n][a] = unit_[n][a] * mean_spacing / (2 * v_.spacing[a]);
     }
     mean_spacing_ = mean_spacing;
-    const size_t count = static_cast<size_t>(v_.voxel_count());
-    cells_ = ZeroedArray<Cell>(count);
-    advise_huge_pages(cells_.data(), count * sizeof(Cell));
+    for (int n = 0; n < kLink; ++n) min_step_cost_[n] = o_.cost_min * length_[n];
     uf_.add();  // label 0: none
   }
 
   Result run(const std::vector<Eigen::Vector3i>& seeds) {
     const auto start = std::chrono::steady_clock::now();
+    const size_t count = static_cast<size_t>(v_.voxel_count());
+    state_ = filled_vector<uint8_t>(count, kFree);
+    eta_ = filled_vector<float>(count, kInf);
     for (const auto& s : seeds) {
       const int64_t idx = v_.index(s.x(), s.y(), s.z());
-      if (cells_[idx].tag != kFree) continue;
-      cells_[idx] = {0.f, kFront};
+      if (state_[idx] != kFree) continue;
+      state_[idx] = kFront;
+      eta_[idx] = 0.f;
       touched_.push_back(idx);
       is_seed_.push_back(idx);
       heap_.push(make_key(0, idx));
     }
     std::sort(is_seed_.begin(), is_seed_.end());
+    if (is_seed_.size() > 1) labels_ = ZeroedArray<uint32_t>(count);
     march();
     Result r = finish(seeds);
     r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
@@ -262,18 +268,13 @@ class Marcher {
   }
 
  private:
-  static constexpr uint32_t kFree = uint32_t(VoxelState::kFree);
-  static constexpr uint32_t kFront = uint32_t(VoxelState::kFront);
-  static constexpr uint32_t kConquered = uint32_t(VoxelState::kConquered);
-  static constexpr uint32_t kBlocked = uint32_t(VoxelState::kBlocked);
-  static constexpr uint32_t kStateMask = 3;
+  static constexpr uint8_t kFree = uint8_t(VoxelState::kFree);
+  static constexpr uint8_t kFront = uint8_t(VoxelState::kFront);
+  static constexpr uint8_t kConquered = uint8_t(VoxelState::kConquered);
+  static constexpr uint8_t kBlocked = uint8_t(VoxelState::kBlocked);
 
-  struct Cell {
-    float eta;
-    uint32_t tag;  // state | label << 2
-  };
-  static uint32_t state(const Cell& c) { return c.tag & kStateMask; }
-  static int label(const Cell& c) { return int(c.tag >> 2); }
+  // The label of a conquered voxel.
+  int label(int64_t idx) const { return labels_.size() ? int(labels_[idx]) : 1; }
 
   // Where a voxel lies relative to the volume border.
   enum class Place { kBorder, kNearBorder, kDeep };
@@ -319,13 +320,16 @@ class Marcher {
   }
 
   // The voxel conquered next is a cache miss (the front is wider than the caches): ask for its
-  // cell while this one is processed. Its neighbours' cells are fetched in parallel anyway.
-  void prefetch(int64_t idx) const { __builtin_prefetch(cells_.data() + idx); }
+  // state and arrival time while this one is processed. Its neighbours' are fetched in parallel.
+  void prefetch(int64_t idx) const {
+    __builtin_prefetch(state_.data() + idx);
+    __builtin_prefetch(eta_.data() + idx);
+  }
 
   uint16_t conquered_mask(int64_t idx) const {
     uint16_t mask = 0;
     for (int n = 0; n < kLink; ++n)
-      mask |= uint16_t(uint16_t(state(cells_[idx + step_[n]]) == kConquered) << n);
+      mask |= uint16_t(uint16_t(state_[idx + step_[n]] == kConquered) << n);
     return mask;
   }
 
@@ -339,14 +343,14 @@ class Marcher {
     }
     if (tables_.outside_components[mask] != 1) return 0;
     const int pieces = tables_.inside_components[mask];
-    if (pieces == 1) return label(cells_[idx + step_[std::countr_zero(mask)]]);
+    if (pieces == 1) return label(idx + step_[std::countr_zero(mask)]);
     // Several local pieces: allowed only if each belongs to a different front (seed component).
     std::array<int, kLink> root_of_piece;
     root_of_piece.fill(-1);
     const auto& comp = tables_.component[mask];
     for (int n = 0; n < kLink; ++n) {
       if (!(mask & (1u << n))) continue;
-      const int root = uf_.find(label(cells_[idx + step_[n]]));
+      const int root = uf_.find(label(idx + step_[n]));
       if (root_of_piece[comp[n]] == -1) root_of_piece[comp[n]] = root;
     }
     for (int a = 0; a < pieces; ++a)
@@ -361,29 +365,39 @@ class Marcher {
   }
 
   void conquer(int64_t idx, int label, bool deep) {
-    Cell& x = cells_[idx];
-    x.tag = uint32_t(label) << 2 | kConquered;
-    const float eta = x.eta;
+    state_[idx] = kConquered;
+    if (labels_.size()) labels_[idx] = uint32_t(label);
+    const float eta = eta_[idx];
     sequence_.push_back(idx);
     bright_count_ += f_[idx] >= o_.iso_intensity;
     for (int n = 0; n < kLink; ++n) {
       const int64_t y = idx + step_[n];
-      Cell& c = cells_[y];
-      const uint32_t s = state(c);
+      const uint8_t s = state_[y];
       if (s == kConquered) continue;
-      const float candidate = static_cast<float>(eta + step_cost(y, n, deep));
-      if (s == kFree) {
-        touched_.push_back(y);
-        c = {candidate, kFront};
-        heap_.push(make_key(float_bits(candidate), y));
-      } else if (candidate < c.eta) {
-        c = {candidate, kFront};
-        heap_.push(make_key(float_bits(candidate), y));
-      } else if (s == kBlocked) {
+      // The step costs at least cost_min · length: when even that cannot lower η(y), skip the
+      // cost (and its seven intensity reads). The bound rounds as the cost does, so the outcome
+      // is the same as computing it.
+      if (s == kFree || static_cast<float>(eta + min_step_cost_[n]) < eta_[y]) {
+        const float candidate = static_cast<float>(eta + step_cost(y, n, deep));
+        if (s == kFree) {
+          touched_.push_back(y);
+          eta_[y] = candidate;
+          state_[y] = kFront;
+          heap_.push(make_key(float_bits(candidate), y));
+          continue;
+        }
+        if (candidate < eta_[y]) {
+          eta_[y] = candidate;
+          state_[y] = kFront;
+          heap_.push(make_key(float_bits(candidate), y));
+          continue;
+        }
+      }
+      if (s == kBlocked) {
         // Retry now: the neighbourhood changed. The key must not precede the last pop.
-        c.tag = kFront;
+        state_[y] = kFront;
         const uint32_t now = uint32_t(heap_.current() >> kIndexBits);
-        uint64_t key = make_key(std::max(now, float_bits(c.eta)), y);
+        uint64_t key = make_key(std::max(now, float_bits(eta_[y])), y);
         if (key < heap_.current()) key = make_key(now + 1, y);
         heap_.push(key);
       }
@@ -410,13 +424,13 @@ class Marcher {
         ctx_.progress(fraction, "fast marching");
       }
       if (!heap_.empty()) prefetch(int64_t(heap_.peek() & kIndexMask));
-      if (state(cells_[idx]) == kConquered) continue;  // stale entry
+      if (state_[idx] == kConquered) continue;  // stale entry
       if (o_.level && front > *o_.level) break;
       const Place where = place(idx);
       if (where == Place::kBorder) continue;  // the object never touches the volume border
       const int label = admit(idx);
       if (label == 0) {
-        cells_[idx].tag = kBlocked;
+        state_[idx] = kBlocked;
         continue;
       }
       conquer(idx, label, where == Place::kDeep);
@@ -454,7 +468,7 @@ class Marcher {
     std::vector<int64_t> size_by_root(size_t(uf_.size()), 0);
     std::vector<int> roots;
     for (size_t s = 0; s < keep_; ++s) {
-      const int root = kept.find(label(cells_[sequence_[s]]));
+      const int root = kept.find(label(sequence_[s]));
       if (size_by_root[root]++ == 0) roots.push_back(root);
     }
     int main_root = roots.front();
@@ -465,17 +479,17 @@ class Marcher {
       spdlog::warn("levelset: {} separate fronts; keeping the largest ({} voxels)", roots.size(),
                    size_by_root[main_root]);
     const size_t count = static_cast<size_t>(v_.voxel_count());
-    r.inside = filled_vector<uint8_t>(count, 0);
+    // The state array becomes `inside`: only the voxels the front reached hold a state.
+    for (const int64_t idx : touched_) state_[idx] = 0;
     for (size_t s = 0; s < keep_; ++s)
-      if (kept.find(label(cells_[sequence_[s]])) == main_root) {
-        r.inside[sequence_[s]] = 1;
+      if (kept.find(label(sequence_[s])) == main_root) {
+        state_[sequence_[s]] = 1;
         ++r.conquered;
       }
-    // Only the voxels the front reached carry an arrival time, blocked voxels among them.
-    r.arrival = filled_vector<float>(count, kInf);
+    r.inside = std::move(state_);
+    r.arrival = std::move(eta_);  // η where the front went, +inf elsewhere
     for (const int64_t idx : touched_) {
-      const float eta = cells_[idx].eta;
-      r.arrival[idx] = eta;
+      const float eta = r.arrival[idx];
       if (r.inside[idx] || !(eta <= r.level)) continue;
       int64_t edges = 0;
       for (int n = 0; n < kLink; ++n) {
@@ -502,7 +516,10 @@ class Marcher {
   std::array<Eigen::Vector3d, kLink> unit_{};
   std::array<std::array<double, 3>, kLink> weight_{};
   double mean_spacing_ = 1;
-  ZeroedArray<Cell> cells_;
+  std::array<double, kLink> min_step_cost_{};  // cost_min · length: the least a step costs
+  std::vector<uint8_t> state_;                 // VoxelState per voxel; becomes Result::inside
+  std::vector<float> eta_;         // η per voxel, +inf where not reached; becomes Result::arrival
+  ZeroedArray<uint32_t> labels_;   // label per conquered voxel; empty with a single seed
   std::vector<int64_t> sequence_;  // conquered voxels in conquest order
   std::vector<int64_t> touched_;   // every voxel that left the free state, once
   std::vector<int64_t> is_seed_;
