@@ -760,7 +760,31 @@ TEST(Tubes, StatsAsJson) {
   EXPECT_EQ(j.at("transitions"), 2);
   EXPECT_EQ(j.at("quads"), 176);
   EXPECT_EQ(j.at("triangles"), 28);
+  EXPECT_EQ(j.at("degenerate_faces"), 0);
   EXPECT_DOUBLE_EQ(j.at("angle_deviation_after").get<double>(), result.stats.angle_deviation_after);
+}
+
+// The output's defect counts in the stats are mesh::report's on the output, so a caller can decide
+// whether a tube mesh is usable without a report of its own. A tight bend at s = 3 folds quads.
+TEST(Tubes, StatsCountTheOutputsDefectsAsTheReportDoes) {
+  TubeSpec tight;
+  tight.shape = bent(2, 2.5, kPi);
+  tight.along = 100;
+  tight.around = 12;
+  int64_t inverted = 0;
+  for (const TubeSpec& spec : {TubeSpec{}, tight}) {
+    for (const double s : {1.0, 3.0}) {
+      Options options;
+      options.anisotropy = s;
+      const TubeMesh result = mesh_tube(make_tube(spec), options);
+      const mesh::Report report = mesh::report(mesh::to_soup(result.mesh));
+      EXPECT_EQ(result.stats.inverted_faces, report.inverted_faces) << "s = " << s;
+      EXPECT_EQ(result.stats.degenerate_faces, report.degenerate_faces) << "s = " << s;
+      EXPECT_EQ(result.stats.self_intersections, report.self_intersections) << "s = " << s;
+      inverted += result.stats.inverted_faces;
+    }
+  }
+  EXPECT_GT(inverted, 0) << "the tight bend at s = 3 gives inverted quads (a case worth checking)";
 }
 
 // Fifty 5120-triangle tubes (the budget: all tubes of a 200-junction tree < 1 s on 2 cores).

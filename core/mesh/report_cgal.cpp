@@ -1,11 +1,13 @@
 // The geometric parts of the mesh report, kept in this one file with CGAL's headers (they dominate
-// compile time): self-intersections (candidate pairs from our own parallel box tree, a
-// floating-point filter with a proven error bound, then CGAL's exact predicates on Epick: the
-// intersection *tests* are exact) and distances (closest points through the same kind of tree,
-// plain floating point). Measured on the paper-scale phantom's final mesh (237k faces, 270k-face
-// reference), CPU seconds on a loaded 2-core machine: self-intersections 0.80 -> 0.42 (and now
-// parallel), distances 3.1 -> 1.5; the same counts and distances as CGAL's box_self_intersection_d
-// and AABB tree gave.
+// compile time): self-intersections (candidate pairs from a uniform grid over the triangles' boxes,
+// a floating-point filter with a proven error bound, then CGAL's exact predicates on Epick: the
+// intersection *tests* are exact) and distances (closest points through a box tree, plain floating
+// point). Measured on the paper-scale phantom's final mesh (237k faces, 270k-face reference), CPU
+// seconds on a loaded 2-core machine: self-intersections 0.80 -> 0.42 (and now parallel),
+// distances 3.1 -> 1.5; the same counts and distances as CGAL's box_self_intersection_d and AABB
+// tree gave. The grid and the shared-vertex filter (tubes issue 6) took the self-intersection
+// test of the 73k-face final mesh from 0.41 to 0.22 s and of AVM's 309k faces from 0.83 to 0.45 s
+// (2 threads, loaded machine), the same pairs.
 #include "angiomesh/mesh/geometry.h"
 #include "angiomesh/mesh/report.h"
 #include "angiomesh/mesh/report_internal.h"
@@ -18,6 +20,7 @@
 #include <tbb/parallel_for.h>
 #include <tbb/parallel_invoke.h>
 #include <tbb/parallel_reduce.h>
+#include <tbb/parallel_sort.h>
 
 #include <algorithm>
 #include <array>
@@ -93,6 +96,16 @@ bool certainly_one_side(const std::array<const Point*, 3>& t,
   return true;
 }
 
+// Whether the line through p and q certainly passes outside triangle t: two of the orientations
+// of p, q against t's edges are certainly of opposite signs (a segment meets the triangle only if
+// its line passes through it, where all three orientations agree or vanish).
+bool certainly_misses(const Point* p, const Point* q, const std::array<const Point*, 3>& t) {
+  const int o0 = certain_orientation(*p, *q, *t[0], *t[1]);
+  const int o1 = certain_orientation(*p, *q, *t[1], *t[2]);
+  const int o2 = certain_orientation(*p, *q, *t[2], *t[0]);
+  return o0 * o1 < 0 || o1 * o2 < 0 || o2 * o0 < 0;
+}
+
 // A floating-point filter in front of intersect(): true when the pair certainly does not overlap
 // beyond what it shares (a strict separating plane, or the two triangles of an edge not coplanar);
 // false when the exact predicates must decide. Most candidate pairs of a surface end here.
@@ -111,9 +124,14 @@ bool certainly_apart(const IndexedTriangle& a, const IndexedTriangle& b,
            certainly_one_side(ta, {only_b[0], only_b[1], only_b[2]});
   }
   if (na == 2) {
-    // One shared vertex: they meet beyond it only if an opposite edge meets the other triangle.
-    return certainly_one_side(tb, {only_a[0], only_a[1]}) &&
-           certainly_one_side(ta, {only_b[0], only_b[1]});
+    // One shared vertex s: when the two other vertices of one triangle are strictly on one side
+    // of the other's plane (which holds s), that triangle meets the plane only at s, so the two
+    // meet only at s. Otherwise they meet beyond s only if an opposite edge crosses the other
+    // triangle, which needs the edge's line to pass inside it.
+    return certainly_one_side(tb, {only_a[0], only_a[1]}) ||
+           certainly_one_side(ta, {only_b[0], only_b[1]}) ||
+           (certainly_misses(only_a[0], only_a[1], tb) &&
+            certainly_misses(only_b[0], only_b[1], ta));
   }
   if (na == 1) {
     // A shared edge: they overlap only when coplanar.
@@ -546,6 +564,126 @@ OneWay one_way(const Surface& from, const DistanceTree& tree, double spacing) {
   return {std::max(faces.max, vertices.max), faces.weight > 0 ? faces.weighted / faces.weight : 0};
 }
 
+// Candidate pairs for the self-intersection test: a uniform grid over the triangles' boxes,
+// cells kCellSize times the mean box extent (3 measured best of 1, 2, 3 on the phantom and AVM
+// meshes), so a triangle lies in a few cells and a cell holds a few dozen. Each pair of
+// overlapping boxes is visited once, in the cell that holds the low corner of their intersection
+// (the per-axis maximum of the two low cells). Cheaper than the dual traversal of a box tree here:
+// no tree to build, and the (cell, triangle) entries are one flat sorted array. Triangles
+// spanning more than kMaxCells cells are kept out of the grid and tested against all.
+class BoxGrid {
+ public:
+  explicit BoxGrid(const std::vector<Box>& boxes) : boxes_(boxes) {
+    const size_t n = boxes.size();
+    if (n < 2) return;
+    Box all;
+    double extent = 0;
+    for (const Box& b : boxes) {
+      all.extend(b);
+      extent += (b.hi - b.lo).maxCoeff();
+    }
+    origin_ = all.lo;
+    double h = kCellSize * extent / double(n);
+    const Eigen::Vector3d span = all.hi - all.lo;
+    if (!(h > 0)) h = std::max(span.maxCoeff(), 1.0);
+    // At most 2^26 cells (keys are 32-bit).
+    const auto cells_for = [&](double size) { return ((span / size).array().floor() + 1).prod(); };
+    while (cells_for(h) > double(1 << 26)) h *= 2;
+    inverse_ = 1 / h;
+    for (int a = 0; a < 3; ++a) dims_[a] = int64_t(std::floor(span[a] * inverse_)) + 1;
+
+    std::vector<uint32_t> count(n);
+    tbb::parallel_for(size_t{0}, n, [&](size_t i) {
+      const auto [lo, hi] = cells(boxes[i]);
+      const int64_t c = (hi[0] - lo[0] + 1) * (hi[1] - lo[1] + 1) * (hi[2] - lo[2] + 1);
+      count[i] = c > kMaxCells ? 0 : uint32_t(c);
+    });
+    std::vector<uint64_t> start(n + 1, 0);
+    for (size_t i = 0; i < n; ++i) {
+      start[i + 1] = start[i] + count[i];
+      if (count[i] == 0) large_.push_back(int32_t(i));
+    }
+    entries_.resize(start[n]);
+    tbb::parallel_for(size_t{0}, n, [&](size_t i) {
+      if (count[i] == 0) return;
+      const auto [lo, hi] = cells(boxes[i]);
+      uint64_t e = start[i];
+      for (int64_t x = lo[0]; x <= hi[0]; ++x)
+        for (int64_t y = lo[1]; y <= hi[1]; ++y)
+          for (int64_t z = lo[2]; z <= hi[2]; ++z) entries_[e++] = {key({x, y, z}), int32_t(i)};
+    });
+    tbb::parallel_sort(entries_.begin(), entries_.end(), [](const Entry& a, const Entry& b) {
+      return a.key < b.key || (a.key == b.key && a.item < b.item);
+    });
+    for (size_t e = 0; e < entries_.size(); ++e) {
+      if (e == 0 || entries_[e].key != entries_[e - 1].key) runs_.push_back(e);
+    }
+    runs_.push_back(entries_.size());
+  }
+
+  // Calls visit(i, j) once for every pair of distinct items whose boxes overlap (in parallel:
+  // visit must be thread-safe).
+  template <class Visit>
+  void overlapping_pairs(const Visit& visit) const {
+    const size_t n = boxes_.size();
+    if (n < 2) return;
+    tbb::parallel_for(tbb::blocked_range<size_t>(0, runs_.size() - 1, 64),
+                      [&](const tbb::blocked_range<size_t>& range) {
+      for (size_t r = range.begin(); r != range.end(); ++r) {
+        const size_t begin = runs_[r], end = runs_[r + 1];
+        const uint32_t cell = entries_[begin].key;
+        for (size_t p = begin; p < end; ++p) {
+          const int32_t i = entries_[p].item;
+          const Box& a = boxes_[size_t(i)];
+          for (size_t q = p + 1; q < end; ++q) {
+            const int32_t j = entries_[q].item;
+            const Box& b = boxes_[size_t(j)];
+            if (!a.overlaps(b)) continue;
+            // The cell of the intersection's low corner: visited there only.
+            if (key(cell_of(a.lo.cwiseMax(b.lo))) == cell) visit(i, j);
+          }
+        }
+      }
+    });
+    // Large triangles against all others (pairs of two large ones once).
+    tbb::parallel_for(size_t{0}, large_.size(), [&](size_t k) {
+      const int32_t i = large_[k];
+      const Box& a = boxes_[size_t(i)];
+      for (size_t j = 0; j < n; ++j) {
+        if (int32_t(j) == i || !a.overlaps(boxes_[j])) continue;
+        const bool also_large = std::binary_search(large_.begin(), large_.end(), int32_t(j));
+        if (!also_large || int32_t(j) > i) visit(i, int32_t(j));
+      }
+    });
+  }
+
+ private:
+  static constexpr double kCellSize = 3;
+  static constexpr int64_t kMaxCells = 512;
+  struct Entry {
+    uint32_t key;
+    int32_t item;
+  };
+  using Cell = std::array<int64_t, 3>;
+
+  Cell cell_of(const Eigen::Vector3d& p) const {
+    Cell c;
+    for (int a = 0; a < 3; ++a)
+      c[a] = std::clamp<int64_t>(int64_t((p[a] - origin_[a]) * inverse_), 0, dims_[a] - 1);
+    return c;
+  }
+  std::pair<Cell, Cell> cells(const Box& b) const { return {cell_of(b.lo), cell_of(b.hi)}; }
+  uint32_t key(const Cell& c) const { return uint32_t((c[0] * dims_[1] + c[1]) * dims_[2] + c[2]); }
+
+  const std::vector<Box>& boxes_;
+  Eigen::Vector3d origin_ = Eigen::Vector3d::Zero();
+  double inverse_ = 1;
+  std::array<int64_t, 3> dims_{1, 1, 1};
+  std::vector<Entry> entries_;  // (cell, item), sorted
+  std::vector<size_t> runs_;    // start of each cell's entries, then entries_.size()
+  std::vector<int32_t> large_;  // items kept out of the grid, ascending
+};
+
 }  // namespace
 
 namespace detail {
@@ -563,13 +701,13 @@ std::vector<std::pair<int32_t, int32_t>> self_intersecting_pairs(const PolygonSo
   tbb::parallel_for(size_t{0}, tris.size(), [&](size_t i) {
     for (const int32_t v : tris[i].v) boxes[i].extend(soup.points[size_t(v)]);
   });
-  const BoxTree tree(boxes);
+  const BoxGrid grid(boxes);
   // Pairs are collected per thread and sorted before counting, so the answer does not depend on
   // the scheduling.
   tbb::enumerable_thread_specific<std::vector<std::pair<int32_t, int32_t>>> found;
-  tree.overlapping_pairs([&](int32_t i, int32_t j) {
-    const IndexedTriangle& a = tris[size_t(tree.item(i))];
-    const IndexedTriangle& b = tris[size_t(tree.item(j))];
+  grid.overlapping_pairs([&](int32_t i, int32_t j) {
+    const IndexedTriangle& a = tris[size_t(i)];
+    const IndexedTriangle& b = tris[size_t(j)];
     if (a.face != b.face && intersect(a, b, pts))
       found.local().emplace_back(std::minmax(a.face, b.face));
   });

@@ -182,16 +182,26 @@ ClosedPolyline main_contour(const Triangulation& t, const std::vector<Vector3d>&
 // Σ (angle − 90°)² over the corners, radians², plus a penalty for each corner whose scaled
 // Jacobian against the quad's Newell normal is <= 0 (a fold the unsigned angles cannot see), so
 // the rotation never trades a right angle for an inverted corner.
-double quad_energy(const std::array<Vector3d, 4>& p) {
+// `known` names a corner whose squared deviation the caller already has (`known_deviation2`, as
+// corner_deviation2 gives it; the relaxation moves one corner and reuses the opposite one's), or
+// is -1. The sum runs in the same order either way, so the result is the same to the bit.
+double squared_deviation(const Vector3d& a, const Vector3d& b) {
+  const double c = std::clamp(a.dot(b) / std::max(a.norm() * b.norm(), 1e-300), -1.0, 1.0);
+  const double deviation = std::acos(c) - std::numbers::pi / 2;
+  return deviation * deviation;
+}
+double corner_deviation2(const std::array<Vector3d, 4>& p, int k) {
+  return squared_deviation(p[(k + 3) % 4] - p[k], p[(k + 1) % 4] - p[k]);
+}
+double quad_energy(const std::array<Vector3d, 4>& p, int known = -1,
+                   double known_deviation2 = 0) {
   constexpr double kFoldPenalty = 10;
   Vector3d normal = Vector3d::Zero();
   for (int k = 0; k < 4; ++k) normal += p[k].cross(p[(k + 1) % 4]);
   double sum = 0;
   for (int k = 0; k < 4; ++k) {
     const Vector3d a = p[(k + 3) % 4] - p[k], b = p[(k + 1) % 4] - p[k];
-    const double c = std::clamp(a.dot(b) / std::max(a.norm() * b.norm(), 1e-300), -1.0, 1.0);
-    const double deviation = std::acos(c) - std::numbers::pi / 2;
-    sum += deviation * deviation;
+    sum += k == known ? known_deviation2 : squared_deviation(a, b);
     if (b.cross(a).dot(normal) <= 0) sum += kFoldPenalty;
   }
   return sum;
@@ -235,7 +245,9 @@ class TubeMesher {
   TubeMesher(const Tube& tube, const Options& options, const StageContext& context)
       : tube_(tube), options_(options), context_(context), mesh_(tube.mesh) {}
 
-  TubeMesh run() {
+  // Fills `result` (default-constructed): OpenMesh meshes have no move operations, so the output
+  // is built where it stays rather than copied there.
+  void run(TubeMesh& result) {
     const auto start = Clock::now();
     check_options();
     check_cylinder();
@@ -265,8 +277,7 @@ class TubeMesher {
       stats_.angle_deviation_rotated = stats_.angle_deviation_before;
     }
     std::tie(stats_.angle_deviation_after, stats_.angle_rms_after) = angle_deviation();
-    TubeMesh result;
-    result.mesh = build_mesh();
+    build_mesh(result.mesh);
     check_output(result.mesh);
     // The relaxation only moves samples along their rings and penalises folds, but two faces of
     // the tube may still cross. Its result is kept when it has no more inverted faces and no more
@@ -276,7 +287,8 @@ class TubeMesher {
     // check while crossing itself.
     if (!rotated.empty() && (stats_.inverted_faces > 0 || stats_.self_intersections > 0)) {
       std::swap(rings_, rotated);
-      PolyMesh other = build_mesh();
+      PolyMesh other;
+      build_mesh(other);
       const TubeStats relaxed = stats_;
       check_output(other);
       const bool keep = relaxed.inverted_faces <= stats_.inverted_faces &&
@@ -294,7 +306,6 @@ class TubeMesher {
     stats_.seconds = since(start);
     result.stats = stats_;
     context_.progress(1, "tube");
-    return result;
   }
 
  private:
@@ -469,6 +480,7 @@ class TubeMesher {
     const auto report = mesh::report(mesh::to_soup(mesh), nullptr, {true});
     stats_.inverted_faces = report.inverted_faces;
     stats_.self_intersections = report.self_intersections;
+    stats_.degenerate_faces = report.degenerate_faces;
   }
 
   // --- Steps ---------------------------------------------------------------------------------
@@ -738,7 +750,8 @@ class TubeMesher {
           }
         }
         if (std::min(ec, ed) < best) best = std::min(ec, ed), best_phase = ec < ed ? c : d;
-        energy_at(k, best_phase);
+        rings_[k].phase = best_phase;
+        place_samples(rings_[k]);
       }
     }
   }
@@ -760,14 +773,19 @@ class TubeMesher {
   // Σ (angle − 90°)² over the quads at one sample (quad_energy, fold penalty included), plus the
   // fold penalty for each triangle there whose normal turned against (or collapsed to below 5 %
   // of) its normal before the relaxation.
-  double sample_energy(const std::vector<std::pair<int, int>>& faces) const {
+  struct SampleFace {
+    int gap = 0, face = 0;
+    int opposite = -1;             // quads: the corner opposite the sample, which does not move
+    double opposite_deviation2 = 0;  // its squared deviation (corner_deviation2)
+  };
+  double sample_energy(const std::vector<SampleFace>& faces) const {
     constexpr double kFoldPenalty = 10;
     double sum = 0;
-    for (const auto& [g, f] : faces) {
+    for (const auto& [g, f, opposite, opposite_deviation2] : faces) {
       const Face& face = gaps_[g][f];
       const auto p = corners(face);
       if (face.size == 4) {
-        sum += quad_energy(p);
+        sum += quad_energy(p, opposite, opposite_deviation2);
       } else {
         const Vector3d n = (p[1] - p[0]).cross(p[2] - p[0]);
         const Vector3d& n0 = triangle_normal_[g][f];
@@ -800,6 +818,7 @@ class TubeMesher {
     std::vector<std::vector<std::vector<std::pair<int, int>>>> at(n);
     for (int k = 1; k + 1 < n; ++k) at[k] = faces_at(k);
     constexpr double kInvPhi = 0.6180339887498949;
+    std::vector<SampleFace> faces;  // at the sample being moved
     for (int sweep = 0; sweep < kRelaxSweeps; ++sweep) {
       context_.cancel.throw_if_cancelled(kStage);
       for (int k = 1; k + 1 < n; ++k) {
@@ -813,10 +832,27 @@ class TubeMesher {
           const double lo = std::min(current, before + gap);
           const double hi = std::max(current, after - gap);
           if (!(hi > lo)) continue;
-          auto energy = [&](double u) {
+          faces.clear();
+          for (const auto& [g, f] : at[k][i]) {
+            SampleFace entry{g, f};
+            const Face& face = gaps_[g][f];
+            if (face.size == 4) {
+              for (int c = 0; c < 4; ++c) {
+                if (face.corner[c].ring == k && face.corner[c].index == i)
+                  entry.opposite = (c + 2) % 4;
+              }
+              if (entry.opposite >= 0)
+                entry.opposite_deviation2 = corner_deviation2(corners(face), entry.opposite);
+            }
+            faces.push_back(entry);
+          }
+          auto place = [&](double u) {
             ring.spacing[i] = u;
             ring.points[i] = ring.curve.at(ring.phase + u);
-            return sample_energy(at[k][i]);
+          };
+          auto energy = [&](double u) {
+            place(u);
+            return sample_energy(faces);
           };
           double best_u = current, best = energy(current);
           const double step = (hi - lo) / kRelaxSamples;
@@ -840,14 +876,14 @@ class TubeMesher {
             }
           }
           if (std::min(ec, ed) < best) best_u = ec < ed ? c : d;
-          energy(best_u);
+          place(best_u);
         }
       }
     }
   }
 
-  PolyMesh build_mesh() const {
-    PolyMesh out;
+  // Into `out`, which must be empty.
+  void build_mesh(PolyMesh& out) const {
     std::vector<PolyMesh::VertexHandle> handles;
     auto add = [&](const Vector3d& p) { handles.push_back(out.add_vertex({p[0], p[1], p[2]})); };
     for (const auto& p : tube_.left_samples) add(p);
@@ -877,7 +913,6 @@ class TubeMesher {
         }
       }
     }
-    return out;
   }
 
   const Tube& tube_;
@@ -899,7 +934,9 @@ class TubeMesher {
 }  // namespace
 
 TubeMesh mesh_tube(const Tube& tube, const Options& options, const StageContext& context) {
-  return TubeMesher(tube, options, context).run();
+  TubeMesh result;
+  TubeMesher(tube, options, context).run(result);
+  return result;
 }
 
 std::vector<TubeMesh> mesh_tubes(const std::vector<Tube>& tubes, const Options& options,
@@ -914,7 +951,7 @@ std::vector<TubeMesh> mesh_tubes(const std::vector<Tube>& tubes, const Options& 
   auto body = [&](const tbb::blocked_range<size_t>& range) {
     for (size_t i = range.begin(); i != range.end(); ++i) {
       try {
-        result[i] = mesh_tube(tubes[i], options, inner);
+        TubeMesher(tubes[i], options, inner).run(result[i]);
       } catch (const InvalidInput& e) {
         throw InvalidInput(kStage, "tube " + std::to_string(i) + ": " + e.message());
       }
@@ -953,6 +990,7 @@ nlohmann::json to_json(const TubeStats& stats) {
           {"extra_loops", stats.extra_loops},
           {"inverted_faces", stats.inverted_faces},
           {"self_intersections", stats.self_intersections},
+          {"degenerate_faces", stats.degenerate_faces},
           {"relaxation_undone", stats.relaxation_undone}};
 }
 

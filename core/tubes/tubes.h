@@ -60,6 +60,8 @@ struct TubeStats {
   // it is (a bend sharper than the ring spacing, a flattened vessel whose walls nearly touch).
   int64_t inverted_faces = 0;
   int64_t self_intersections = 0;
+  int64_t degenerate_faces = 0;      // faces of area < 1e-12 mm² (mesh::report), from the same
+                                     // check: callers need not run their own report on the output
   bool relaxation_undone = false;    // the tangential relaxation made more such defects: the
                                      // output has the rotated rings without it
 };
