@@ -1,8 +1,8 @@
 // The geometric parts of the mesh report, kept in this one file with CGAL's headers (they dominate
 // compile time): self-intersections (candidate pairs from a uniform grid over the triangles' boxes,
 // a floating-point filter with a proven error bound, then CGAL's exact predicates on Epick: the
-// intersection *tests* are exact) and distances (closest points through a box tree, plain floating
-// point). Measured on the paper-scale phantom's final mesh (237k faces, 270k-face reference), CPU
+// intersection *tests* are exact) and distances (closest points through mesh::TriangleTree,
+// plain floating point). Measured on the paper-scale phantom's final mesh (237k faces, 270k-face reference), CPU
 // seconds on a loaded 2-core machine: self-intersections 0.80 -> 0.42 (and now parallel),
 // distances 3.1 -> 1.5; the same counts and distances as CGAL's box_self_intersection_d and AABB
 // tree gave. The grid and the shared-vertex filter (tubes issue 6) took the self-intersection
@@ -11,6 +11,7 @@
 #include "angiomesh/mesh/geometry.h"
 #include "angiomesh/mesh/report.h"
 #include "angiomesh/mesh/report_internal.h"
+#include "angiomesh/mesh/triangle_tree.h"
 #include "angiomesh/util/error.h"
 
 #include <CGAL/Exact_predicates_inexact_constructions_kernel.h>
@@ -203,243 +204,10 @@ struct Box {
   }
 };
 
-// Bounding-volume hierarchy over boxes, built by median splits on the longest axis of the
-// centres (subtrees in parallel). Items are renumbered in tree order, so every node covers a
-// contiguous range [begin, end) of positions.
-class BoxTree {
- public:
-  explicit BoxTree(const std::vector<Box>& boxes) : order_(boxes.size()) {
-    const size_t n = boxes.size();
-    if (n == 0) return;
-    std::vector<Item> items(n);
-    tbb::parallel_for(size_t{0}, n, [&](size_t i) {
-      items[i] = {(boxes[i].lo + boxes[i].hi) * 0.5, int32_t(i)};
-    });
-    nodes_.resize(size_t(node_count(int32_t(n))));
-    sorted_.resize(n);
-    build(boxes, items, 0, 0, int32_t(n));
-  }
-
-  // Nearest-box-first search: calls squared(j) for the items at positions j whose box is nearer
-  // to q than `best` (a squared distance), keeping the smallest value in best and its position in
-  // best_item.
-  template <class Squared>
-  void nearest(const Eigen::Vector3d& q, double& best, int32_t& best_item,
-               Squared&& squared) const {
-    if (nodes_.empty()) return;
-    std::array<std::pair<int32_t, double>, 128> stack;
-    int top = 0;
-    stack[top++] = {0, box_distance(nodes_[0].box, q)};
-    while (top > 0) {
-      const auto [index, d] = stack[--top];
-      if (d >= best) continue;
-      const Node& n = nodes_[size_t(index)];
-      if (n.right < 0) {
-        for (int32_t j = n.begin; j < n.end; ++j) {
-          if (box_distance(sorted_[size_t(j)], q) >= best) continue;
-          const double d2 = squared(j);
-          if (d2 < best) {
-            best = d2;
-            best_item = j;
-          }
-        }
-        continue;
-      }
-      const double dl = box_distance(nodes_[size_t(n.left)].box, q);
-      const double dr = box_distance(nodes_[size_t(n.right)].box, q);
-      // The nearer child goes on top, so it is searched first.
-      if (dl < dr) {
-        if (dr < best) stack[top++] = {n.right, dr};
-        if (dl < best) stack[top++] = {n.left, dl};
-      } else {
-        if (dl < best) stack[top++] = {n.left, dl};
-        if (dr < best) stack[top++] = {n.right, dr};
-      }
-    }
-  }
-
-  // The original index of the item at tree position i.
-  int32_t item(int32_t i) const { return order_[size_t(i)]; }
-
-  // Calls visit(i, j) once for every pair of distinct positions whose boxes overlap, by a dual
-  // traversal of the tree with itself (subtrees in parallel: visit must be thread-safe).
-  template <class Visit>
-  void overlapping_pairs(const Visit& visit) const {
-    if (!nodes_.empty()) self_pairs(0, visit);
-  }
-
- private:
-  static constexpr int32_t kParallelItems = 8192;  // below this, subtrees are walked sequentially
-
-  template <class Visit>
-  void self_pairs(int32_t index, const Visit& visit) const {
-    const Node& n = nodes_[size_t(index)];
-    if (n.right < 0) {
-      for (int32_t i = n.begin; i < n.end; ++i) {
-        for (int32_t j = i + 1; j < n.end; ++j) {
-          if (sorted_[size_t(i)].overlaps(sorted_[size_t(j)])) visit(i, j);
-        }
-      }
-      return;
-    }
-    if (n.end - n.begin > kParallelItems) {
-      tbb::parallel_invoke([&] { self_pairs(n.left, visit); }, [&] { self_pairs(n.right, visit); },
-                           [&] { cross_pairs(n.left, n.right, visit); });
-    } else {
-      self_pairs(n.left, visit);
-      self_pairs(n.right, visit);
-      cross_pairs(n.left, n.right, visit);
-    }
-  }
-
-  // Pairs with one item under node a and one under node b (disjoint subtrees).
-  template <class Visit>
-  void cross_pairs(int32_t a, int32_t b, const Visit& visit) const {
-    const Node& x = nodes_[size_t(a)];
-    const Node& y = nodes_[size_t(b)];
-    if (!x.box.overlaps(y.box)) return;
-    const bool x_leaf = x.right < 0, y_leaf = y.right < 0;
-    if (x_leaf && y_leaf) {
-      for (int32_t i = x.begin; i < x.end; ++i) {
-        if (!sorted_[size_t(i)].overlaps(y.box)) continue;
-        for (int32_t j = y.begin; j < y.end; ++j) {
-          if (sorted_[size_t(i)].overlaps(sorted_[size_t(j)])) visit(i, j);
-        }
-      }
-      return;
-    }
-    const bool parallel = (x.end - x.begin) + (y.end - y.begin) > kParallelItems;
-    // Descend into the larger side.
-    if (y_leaf || (!x_leaf && x.end - x.begin >= y.end - y.begin)) {
-      if (parallel) {
-        tbb::parallel_invoke([&] { cross_pairs(x.left, b, visit); },
-                             [&] { cross_pairs(x.right, b, visit); });
-      } else {
-        cross_pairs(x.left, b, visit);
-        cross_pairs(x.right, b, visit);
-      }
-    } else {
-      if (parallel) {
-        tbb::parallel_invoke([&] { cross_pairs(a, y.left, visit); },
-                             [&] { cross_pairs(a, y.right, visit); });
-      } else {
-        cross_pairs(a, y.left, visit);
-        cross_pairs(a, y.right, visit);
-      }
-    }
-  }
-
-  static double box_distance(const Box& b, const Eigen::Vector3d& q) {
-    return (b.lo - q).cwiseMax(q - b.hi).cwiseMax(0.0).squaredNorm();
-  }
-
-  static constexpr int32_t kLeafSize = 4;
-  struct Node {
-    Box box;
-    int32_t begin = 0, end = 0;
-    int32_t left = -1, right = -1;  // children; right < 0 for a leaf
-  };
-
-  // Nodes of the subtree over n items (the shape depends only on n: the left half gets n / 2).
-  int32_t node_count(int32_t n) {
-    if (n <= kLeafSize) return 1;
-    const auto it = count_of_.find(n);
-    if (it != count_of_.end()) return it->second;
-    const int32_t c = 1 + node_count(n / 2) + node_count(n - n / 2);
-    count_of_.emplace(n, c);
-    return c;
-  }
-  int32_t known_count(int32_t n) const { return n <= kLeafSize ? 1 : count_of_.at(n); }
-
-  struct Item {
-    Eigen::Vector3d centre;  // of the box: the split key
-    int32_t index;           // the box
-  };
-
-  // Node over items [begin, end): split at the median centre along the longest axis of the
-  // centres (ties by index, so the tree is deterministic); a leaf puts its items at their tree
-  // positions. Boxes are merged bottom-up.
-  void build(const std::vector<Box>& boxes, std::vector<Item>& items, int32_t node, int32_t begin,
-             int32_t end) {
-    Node& n = nodes_[size_t(node)];
-    n.begin = begin;
-    n.end = end;
-    if (end - begin <= kLeafSize) {
-      for (int32_t i = begin; i < end; ++i) {
-        order_[size_t(i)] = items[size_t(i)].index;
-        sorted_[size_t(i)] = boxes[size_t(order_[size_t(i)])];
-        n.box.extend(sorted_[size_t(i)]);
-      }
-      return;
-    }
-    Box centres;
-    for (int32_t i = begin; i < end; ++i) centres.extend(items[size_t(i)].centre);
-    int axis = 0;
-    (centres.hi - centres.lo).maxCoeff(&axis);
-    const int32_t mid = begin + (end - begin) / 2;
-    std::nth_element(items.begin() + begin, items.begin() + mid, items.begin() + end,
-                     [axis](const Item& x, const Item& y) {
-                       return x.centre[axis] < y.centre[axis] ||
-                              (x.centre[axis] == y.centre[axis] && x.index < y.index);
-                     });
-    n.left = node + 1;
-    n.right = node + 1 + known_count(mid - begin);
-    const int32_t left = n.left, right = n.right;
-    if (end - begin > 20000) {
-      tbb::parallel_invoke([&] { build(boxes, items, left, begin, mid); },
-                           [&] { build(boxes, items, right, mid, end); });
-    } else {
-      build(boxes, items, left, begin, mid);
-      build(boxes, items, right, mid, end);
-    }
-    n.box = nodes_[size_t(left)].box;
-    n.box.extend(nodes_[size_t(right)].box);
-  }
-
-  std::vector<int32_t> order_;
-  std::vector<Box> sorted_;
-  std::vector<Node> nodes_;
-  std::map<int32_t, int32_t> count_of_;
-};
-
-
 using Corners = std::array<Eigen::Vector3d, 3>;
 
-// Squared distances to a triangle set through a BoxTree over the triangles' boxes, searched
-// nearest box first. Plain doubles: a distance, not a predicate.
-class DistanceTree {
- public:
-  explicit DistanceTree(const std::vector<Corners>& triangles)
-      : tree_(boxes_of(triangles)), triangles_(triangles.size()) {
-    for (size_t i = 0; i < triangles.size(); ++i)
-      triangles_[i] = triangles[size_t(tree_.item(int32_t(i)))];
-  }
-
-  // Squared distance from q. `hint` (in/out): a triangle (tree position) likely to be nearest,
-  // -1 when none; its distance starts the search as an upper bound, so a good hint (the nearest
-  // triangle of a sample close by) prunes nearly everything. Set to the nearest triangle found.
-  double squared_distance(const Eigen::Vector3d& q, int32_t& hint) const {
-    const auto squared = [&](int32_t j) {
-      const Corners& t = triangles_[size_t(j)];
-      return (closest_on_triangle(q, t[0], t[1], t[2]) - q).squaredNorm();
-    };
-    double best = std::numeric_limits<double>::infinity();
-    if (hint >= 0) best = squared(hint);
-    tree_.nearest(q, best, hint, squared);
-    return best;
-  }
-
- private:
-  static std::vector<Box> boxes_of(const std::vector<Corners>& triangles) {
-    std::vector<Box> boxes(triangles.size());
-    for (size_t i = 0; i < triangles.size(); ++i) {
-      for (const auto& p : triangles[i]) boxes[i].extend(p);
-    }
-    return boxes;
-  }
-  BoxTree tree_;
-  std::vector<Corners> triangles_;  // in tree order
-};
+// Squared distances to the triangles of a surface (mesh::TriangleTree, with hints).
+using DistanceTree = TriangleTree;
 
 struct Surface {
   const PolygonSoup* soup = nullptr;

@@ -11,9 +11,9 @@ namespace angiomesh::mesh::detail {
 // Pairs of faces whose (fan-triangulated) interiors intersect, with exact predicates. Faces marked
 // in skip (degenerate ones) are left out. Faces sharing vertices count only when they overlap
 // beyond what they share.
-// Candidate pairs come from a bounding-volume hierarchy over the triangles' boxes (a parallel dual
-// traversal), then a floating-point filter with a proven error bound, then CGAL's exact predicates
-// (Epick) where the filter cannot decide. Deterministic: the face pairs are sorted and counted.
+// Candidate pairs come from a uniform grid over the triangles' boxes (in parallel), then a
+// floating-point filter with a proven error bound, then CGAL's exact predicates (Epick) where the
+// filter cannot decide. Deterministic: the face pairs are sorted and counted.
 int64_t count_self_intersections(const PolygonSoup& soup, const std::vector<char>& skip);
 // The same pairs (face indices, first < second), sorted and unique.
 std::vector<std::pair<int32_t, int32_t>> self_intersecting_pairs(const PolygonSoup& soup,

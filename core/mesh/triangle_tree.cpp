@@ -43,23 +43,77 @@ double box_distance(const Node& n, const Eigen::Vector3d& q) {
 }  // namespace
 
 TriangleTree::TriangleTree(const PolygonSoup& soup) {
-  const size_t n = soup.faces.size();
-  items_.resize(n);
-  for (size_t i = 0; i < n; ++i) {
+  std::vector<Triangle> input(soup.faces.size());
+  std::vector<std::array<int32_t, 3>> corners(soup.faces.size());
+  for (size_t i = 0; i < soup.faces.size(); ++i) {
     const auto& f = soup.faces[i];
     if (f.size() != 3)
       throw InvalidInput("mesh", "triangle tree: face " + std::to_string(i) + " has " +
                                      std::to_string(f.size()) + " corners");
-    const Eigen::Vector3d c =
-        (soup.points[size_t(f[0])] + soup.points[size_t(f[1])] + soup.points[size_t(f[2])]) / 3;
+    for (size_t c = 0; c < 3; ++c) {
+      input[i][c] = soup.points[size_t(f[c])];
+      corners[i][c] = f[c];
+    }
+  }
+  build_all(input, corners);
+}
+
+TriangleTree::TriangleTree(const std::vector<Triangle>& triangles) {
+  build_all(triangles, std::vector<std::array<int32_t, 3>>(triangles.size(), {-1, -1, -1}));
+}
+
+void TriangleTree::build_all(const std::vector<Triangle>& input,
+                             const std::vector<std::array<int32_t, 3>>& corners) {
+  const size_t n = input.size();
+  items_.resize(n);
+  for (size_t i = 0; i < n; ++i) {
+    const Eigen::Vector3d c = (input[i][0] + input[i][1] + input[i][2]) / 3;
     items_[i] = {{float(c.x()), float(c.y()), float(c.z())}, int32_t(i)};
   }
   nodes_.resize(n > 0 ? size_t(subtree_nodes(int32_t(n))) : 0);
   triangles_.resize(n);
   normals_.resize(n);
   corners_.resize(n);
-  if (n > 0) build(soup, 0, int32_t(n), 0);
+  if (n > 0) build(input, corners, 0, int32_t(n), 0);
   items_ = {};
+}
+
+double TriangleTree::squared_distance(const Eigen::Vector3d& q, int32_t& hint) const {
+  const auto squared = [&](int32_t i) {
+    const auto& t = triangles_[size_t(i)];
+    return (closest_on_triangle(q, t[0], t[1], t[2]) - q).squaredNorm();
+  };
+  double best = std::numeric_limits<double>::infinity();
+  if (nodes_.empty()) return best;
+  if (hint >= 0) best = squared(hint);
+  std::array<std::pair<int32_t, double>, 96> stack;
+  int top = 0;
+  stack[top++] = {0, box_distance(nodes_[0], q)};
+  while (top > 0) {
+    const auto [index, d] = stack[--top];
+    if (d >= best) continue;
+    const Node& node = nodes_[size_t(index)];
+    if (node.count > 0) {
+      for (int32_t i = node.first; i < node.first + node.count; ++i) {
+        const double d2 = squared(i);
+        if (d2 < best) {
+          best = d2;
+          hint = i;
+        }
+      }
+      continue;
+    }
+    const int32_t l = index + 1, r = node.first;
+    const double dl = box_distance(nodes_[size_t(l)], q), dr = box_distance(nodes_[size_t(r)], q);
+    if (dl < dr) {
+      if (dr < best) stack[top++] = {r, dr};
+      if (dl < best) stack[top++] = {l, dl};
+    } else {
+      if (dl < best) stack[top++] = {l, dl};
+      if (dr < best) stack[top++] = {r, dr};
+    }
+  }
+  return best;
 }
 
 Eigen::Vector3d TriangleTree::closest_point(const Eigen::Vector3d& q,
@@ -154,18 +208,19 @@ double TriangleTree::first_hit(const Eigen::Vector3d& o, const Eigen::Vector3d& 
 // left child the next node and its right child after the left subtree, so the node layout is
 // known before the subtrees are built, and large subtrees are built concurrently (the same tree
 // for any thread count). Boxes are merged bottom-up.
-void TriangleTree::build(const PolygonSoup& soup, int32_t begin, int32_t end, int32_t index) {
+void TriangleTree::build(const std::vector<Triangle>& input,
+                         const std::vector<std::array<int32_t, 3>>& corners, int32_t begin,
+                         int32_t end, int32_t index) {
   Node& node = nodes_[size_t(index)];
   if (end - begin <= 4) {
     Eigen::Vector3d lo = Eigen::Vector3d::Constant(std::numeric_limits<double>::infinity());
     Eigen::Vector3d hi = -lo;
     for (int32_t i = begin; i < end; ++i) {
-      const auto& f = soup.faces[size_t(items_[size_t(i)].id)];
+      const auto id = size_t(items_[size_t(i)].id);
       auto& t = triangles_[size_t(i)];
-      for (int c = 0; c < 3; ++c) {
-        const Eigen::Vector3d& p = soup.points[size_t(f[size_t(c)])];
-        t[size_t(c)] = p;
-        corners_[size_t(i)][size_t(c)] = f[size_t(c)];
+      t = input[id];
+      corners_[size_t(i)] = corners[id];
+      for (const Eigen::Vector3d& p : t) {
         lo = lo.cwiseMin(p);
         hi = hi.cwiseMax(p);
       }
@@ -191,11 +246,11 @@ void TriangleTree::build(const PolygonSoup& soup, int32_t begin, int32_t end, in
                    });
   const int32_t left = index + 1, right = left + subtree_nodes(mid - begin);
   if (end - begin > 16384) {
-    tbb::parallel_invoke([&] { build(soup, begin, mid, left); },
-                         [&] { build(soup, mid, end, right); });
+    tbb::parallel_invoke([&] { build(input, corners, begin, mid, left); },
+                         [&] { build(input, corners, mid, end, right); });
   } else {
-    build(soup, begin, mid, left);
-    build(soup, mid, end, right);
+    build(input, corners, begin, mid, left);
+    build(input, corners, mid, end, right);
   }
   const Node& l = nodes_[size_t(left)];
   const Node& r = nodes_[size_t(right)];

@@ -17,11 +17,21 @@ namespace angiomesh::mesh {
 
 class TriangleTree {
  public:
+  using Triangle = std::array<Eigen::Vector3d, 3>;
+
   // `soup`: triangles only (a polygon with more corners is an InvalidInput).
   explicit TriangleTree(const PolygonSoup& soup);
+  // Loose triangles: no corner indices (first_hit's `skip` matches none of them).
+  explicit TriangleTree(const std::vector<Triangle>& triangles);
 
   size_t size() const { return triangles_.size(); }
   double distance(const Eigen::Vector3d& q) const { return (closest_point(q) - q).norm(); }
+
+  // Squared distance from q to the surface. `hint` (in/out): a triangle (tree position) likely
+  // to be nearest, −1 when none; its distance starts the search as an upper bound, so a good hint
+  // (the nearest triangle of a sample close by) prunes nearly everything. Set to the nearest
+  // triangle found. The same value as closest_point's, whatever the hint.
+  double squared_distance(const Eigen::Vector3d& q, int32_t& hint) const;
 
   // The closest point of the surface to q. With `facing`: only among the triangles whose normal
   // n_t has n_t · facing > 0 (the same side of a thin gap as a vertex with normal `facing`); q
@@ -46,7 +56,12 @@ class TriangleTree {
     int32_t id;  // face
   };
 
-  void build(const PolygonSoup& soup, int32_t begin, int32_t end, int32_t index);
+  // Sorts items_ into tree order, writing nodes_ and the per-triangle arrays from `input`
+  // (triangles and corners in input order).
+  void build(const std::vector<Triangle>& input, const std::vector<std::array<int32_t, 3>>& corners,
+             int32_t begin, int32_t end, int32_t index);
+  void build_all(const std::vector<Triangle>& input,
+                 const std::vector<std::array<int32_t, 3>>& corners);
 
   std::vector<Item> items_;  // only while building
   std::vector<std::array<Eigen::Vector3d, 3>> triangles_;  // tree order

@@ -688,22 +688,20 @@ nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<i
       isotropic_tube = true;
       ++isotropic_for_crossings;
     }
-    auto check = mesh::report(mesh::to_soup(meshed[t].mesh), nullptr, {false});
-    const auto unusable = [&](const mesh::Report& r, const tubes::TubeStats& st) {
-      return crosses_another || r.inverted_faces > 0 || r.degenerate_faces > 0 ||
+    // The mesher's own counts of the output's defects (the same tests as mesh::report).
+    const auto unusable = [&](const tubes::TubeStats& st) {
+      return crosses_another || st.inverted_faces > 0 || st.degenerate_faces > 0 ||
              st.self_intersections > 0;
     };
-    if (unusable(check, meshed[t].stats) && !crosses_another && !isotropic_tube &&
-        o.anisotropy > 1) {
+    if (unusable(meshed[t].stats) && !crosses_another && !isotropic_tube && o.anisotropy > 1) {
       auto again = tubes::mesh_tube(in, isotropic_options, ctx);
-      const auto again_check = mesh::report(mesh::to_soup(again.mesh), nullptr, {false});
-      if (!unusable(again_check, again.stats)) {
+      if (!unusable(again.stats)) {
         meshed[t] = std::move(again);
-        check = again_check;
         ++isotropic;
       }
     }
-    if (unusable(check, meshed[t].stats)) {
+    if (unusable(meshed[t].stats)) {
+      const auto& check = meshed[t].stats;
       if (crosses_another) {
         spdlog::warn("tubes: tube segment {} crosses another piece; kept as triangles",
                      segment_of[t]);
