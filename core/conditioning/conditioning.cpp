@@ -421,11 +421,16 @@ using Vertex = SurfaceMesh::Vertex_index;
 using FacePair = std::pair<Face, Face>;
 
 // The intersecting pairs of sm, each as (smaller, larger) face index, sorted: the same list for
-// any thread count.
+// any thread count. Through the mesh report's test (a grid of boxes, a floating-point filter,
+// CGAL's exact predicates), which finds the pairs CGAL's PMP::self_intersections finds on these
+// meshes (no degenerate faces) at a quarter of its time.
 std::vector<FacePair> intersecting_pairs(const SurfaceMesh& sm) {
+  std::vector<Face> face_at;
+  face_at.reserve(sm.number_of_faces());
+  for (auto f : sm.faces()) face_at.push_back(f);  // the order of to_soup's faces
   std::vector<FacePair> pairs;
-  PMP::self_intersections<CGAL::Parallel_if_available_tag>(faces(sm), sm,
-                                                          std::back_inserter(pairs));
+  for (const auto& [a, b] : mesh::self_intersecting_pairs(to_soup(sm)))
+    pairs.emplace_back(face_at[size_t(a)], face_at[size_t(b)]);
   for (auto& [f, g] : pairs)
     if (g < f) std::swap(f, g);
   std::sort(pairs.begin(), pairs.end());
