@@ -229,8 +229,8 @@ TEST(PipelineTest, MiqJunctionsMeetTheTubesInOneClosedQuadDominantMesh) {
 }
 
 // Issue 7's whole-pipeline check on every small preset: the MIQ mesh is closed, genus 0, without
-// inverted faces, and — where every junction patch and tube was quad-meshed — at least 95 % quads
-// with angles within 10° of 90° on average.
+// inverted faces, at least 95 % quads with angles within 10° of 90° on average, and irregular
+// tube vertices only at transitions.
 class MiqOnPreset : public ::testing::TestWithParam<phantom::Preset> {};
 
 TEST_P(MiqOnPreset, GivesAClosedGenusZeroQuadMesh) {
@@ -243,21 +243,17 @@ TEST_P(MiqOnPreset, GivesAClosedGenusZeroQuadMesh) {
   EXPECT_EQ(result["manifold"], true);
   EXPECT_EQ(result["genus"], 0);
   EXPECT_EQ(result["inverted_faces"], 0);
+  EXPECT_EQ(result["self_intersections"], 0);
   const auto& junctions = r.stages[6].stats;
   const auto& tubes = r.stages[7].stats;
   EXPECT_EQ(tubes["irregular_vertices_off_transitions"], 0);
-  const bool all_quad_meshed = junctions["kept_as_triangles"] == 0 &&
-                               tubes["kept_as_triangles"] == 0 &&
-                               tubes["junctions_kept_as_triangles_for_tubes"].empty();
   std::printf("quad ratio %.3f, patches %d, kept as triangles %d\n",
               result["quad_ratio"].get<double>(), junctions["junctions"].get<int>(),
               junctions["kept_as_triangles"].get<int>());
-  // A tube kept as triangles (tortuous: a bend sharper than the rings) sends its junctions back to
-  // triangles too; the quality targets hold for the meshes that are quads throughout.
-  if (all_quad_meshed) {
-    EXPECT_GE(result["quad_ratio"].get<double>(), 0.95);
-    EXPECT_LE(result["angle_deviation_mean_deg"].get<double>(), 10.0);
-  }
+  EXPECT_GE(result["quad_ratio"].get<double>(), 0.95)
+      << "junctions kept as triangles: " << junctions["kept_as_triangles_junctions"].dump()
+      << "; tubes: " << tubes["kept_as_triangles_segments"].dump();
+  EXPECT_LE(result["angle_deviation_mean_deg"].get<double>(), 10.0);
 }
 
 INSTANTIATE_TEST_SUITE_P(Presets, MiqOnPreset,
@@ -265,8 +261,8 @@ INSTANTIATE_TEST_SUITE_P(Presets, MiqOnPreset,
                                            phantom::Preset::kKissing, phantom::Preset::kTortuous,
                                            phantom::Preset::kStenosis));
 
-// junction_fallback=fail: a patch MIQ cannot mesh fails the job with a typed error naming it and
-// why (stenosis has had such a patch; if every patch meshes there is nothing to fail).
+// junction_fallback=fail: a patch MIQ does not mesh fails the job with a typed error naming it and
+// why.
 TEST(PipelineTest, JunctionFallbackFailNamesTheJunctionItCannotMesh) {
   // Patches over junction_max_faces are junctions the mesher does not take: with the default
   // fallback they keep their triangles and are named with the reason; with "fail" the job fails.
