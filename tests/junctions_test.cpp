@@ -731,21 +731,37 @@ TEST(Parametrisation, TreePhantomsJunctionsAndCapsAreIntegerGridMaps) {
                              "away from the interfaces";
 }
 
-// Batched rounding: many quantities per solve, and the number of solves bounded per pass
-// (1 relaxed + ≤ 2 orders × (12 + 3 classes) + 5 stiffened re-solves) whatever the patch size.
-TEST(Parametrisation, RoundsManyQuantitiesPerSolveWithBoundedSolves) {
+// The patches built in code and the tree phantom's junction patches.
+std::vector<NamedPatch> built_and_tree_patches() {
   std::vector<NamedPatch> all = built_patches();
   const auto& patches = tree_patches();
   for (size_t i = 0; i < patches.junctions.size(); ++i)
     all.push_back({"junction " + std::to_string(i), patches.junctions[i]});
+  return all;
+}
+
+// Steps 1–2 on a patch, and step 3's options for one rounding pass at h = diagonal / 10.
+std::pair<junctions::CrossField, junctions::CutGraph> field_and_cut(const TriMesh& m) {
+  auto field = junctions::cross_field(m);
+  auto cut = junctions::cut_graph(m, field);
+  return {std::move(field), std::move(cut)};
+}
+junctions::ParametrisationOptions one_pass_options(const TriMesh& m) {
+  junctions::ParametrisationOptions o;
+  o.target_edge_length = bbox_diagonal(m) / 10;
+  o.stiffening_iterations = 0;
+  return o;
+}
+
+// Batched rounding: many quantities per solve, and the number of solves bounded per pass
+// (1 relaxed + ≤ 2 orders × (12 + 3 classes) + 5 stiffened re-solves) whatever the patch size.
+TEST(Parametrisation, RoundsManyQuantitiesPerSolveWithBoundedSolves) {
+  const std::vector<NamedPatch> all = built_and_tree_patches();
   int64_t batched = 0;
   for (const auto& p : all) {
     const TriMesh& m = p.mesh;
-    const auto field = junctions::cross_field(m);
-    const auto cut = junctions::cut_graph(m, field);
-    junctions::ParametrisationOptions o;
-    o.target_edge_length = bbox_diagonal(m) / 10;
-    o.stiffening_iterations = 0;
+    const auto [field, cut] = field_and_cut(m);
+    auto o = one_pass_options(m);
     const auto one_pass = junctions::parametrise(m, field, cut, o);
     o.stiffening_iterations = 10;
     const auto all_passes = junctions::parametrise(m, field, cut, o);
@@ -758,6 +774,42 @@ TEST(Parametrisation, RoundsManyQuantitiesPerSolveWithBoundedSolves) {
     batched += one_pass.solves < one_pass.rounded + 1;
   }
   EXPECT_GE(batched, 2) << "some solves round several quantities";
+}
+
+// The rounding solves go through one factorisation per pass and the Schur complement of the
+// fixed integers: the same integers, (u, v) and energy as factorising the eliminated system for
+// every solve, with a factorisation only for the stiffened re-solves.
+TEST(Parametrisation, SchurComplementSolvesMatchFactorisingEverySolve) {
+  const std::vector<NamedPatch> all = built_and_tree_patches();
+  int64_t reused = 0;
+  for (const auto& p : all) {
+    const TriMesh& m = p.mesh;
+    const auto [field, cut] = field_and_cut(m);
+    auto o = one_pass_options(m);
+    const auto schur = junctions::parametrise(m, field, cut, o);
+    o.solves = junctions::RoundingSolves::kFactorise;
+    const auto full = junctions::parametrise(m, field, cut, o);
+    std::printf("[ junctions ] %s: %lld solves, %lld factorised (%lld with every solve "
+                "factorised), %.3f s vs %.3f s\n",
+                p.name.c_str(), (long long)schur.solves, (long long)schur.full_solves,
+                (long long)full.full_solves, schur.seconds, full.seconds);
+    EXPECT_EQ(full.full_solves, full.solves) << p.name;
+    EXPECT_EQ(schur.full_solves, schur.stiffened_solves)
+        << p.name << ": only the stiffened re-solves factorise";
+    EXPECT_EQ(schur.solves, full.solves) << p.name << ": the same rounding path";
+    EXPECT_EQ(schur.rounded, full.rounded) << p.name;
+    EXPECT_EQ(schur.flipped_faces, full.flipped_faces) << p.name;
+    EXPECT_NEAR(schur.energy, full.energy, 1e-6 * (1 + full.energy)) << p.name;
+    ASSERT_EQ(schur.corner_uv.size(), full.corner_uv.size()) << p.name;
+    double uv_difference = 0;
+    for (size_t c = 0; c < full.corner_uv.size(); ++c)
+      uv_difference =
+          std::max(uv_difference, (schur.corner_uv[c] - full.corner_uv[c]).cwiseAbs().maxCoeff());
+    EXPECT_LT(uv_difference, 1e-6) << p.name << ": the same minimiser";
+    EXPECT_LT(schur.max_constraint_residual, 1e-9) << p.name;
+    reused += schur.full_solves < schur.solves;
+  }
+  EXPECT_EQ(reused, int64_t(all.size())) << "every patch reuses its factorisation";
 }
 
 TEST(Parametrisation, RelaxedSolutionSatisfiesTheEqualitiesWithoutIntegers) {
@@ -1072,6 +1124,41 @@ TEST(JunctionMesher, EdgeLengthSweepGivesValidMeshesOrAFailure) {
   std::printf("[ junctions ] edge length sweep: %lld of %lld valid\n", (long long)valid,
               (long long)total);
   EXPECT_GE(2 * valid, total) << "most of the sweep is valid";
+  EXPECT_GE(valid, 14) << "with the second retry at 0.6·h (12 of 15 without it)";
+}
+
+// The 4-hole sphere at h = diagonal/5 and the 3-hole one at diagonal/4 fail at h and at 0.9·h;
+// the second retry at 0.6·h meshes them, and the stats say so. Without it they fail.
+TEST(JunctionMesher, RetriesAgainMuchFinerWhenTheRetryFailsOnASmallPatch) {
+  const auto patches = built_patches();
+  for (const auto& [name, divisions] : {std::pair<std::string, double>{"four_holes", 5.0},
+                                        std::pair<std::string, double>{"three_holes", 4.0}}) {
+    const auto it = std::find_if(patches.begin(), patches.end(),
+                                 [&](const NamedPatch& p) { return p.name == name; });
+    ASSERT_NE(it, patches.end());
+    const double h = bbox_diagonal(it->mesh) / divisions;
+    const auto c = check_mesh(it->mesh, h);
+    const std::string label = name + " h = diagonal/" + std::to_string(int(divisions));
+    print_mesh(label, it->mesh, c, h);
+    EXPECT_EQ(c.result.failure, "") << label;
+    EXPECT_EQ(c.result.stats.attempts, 3) << label << ": h and 0.9·h fail";
+    EXPECT_NE(c.result.stats.first_failure, "") << label;
+    EXPECT_DOUBLE_EQ(c.result.stats.edge_length,
+                     junctions::JunctionOptions{}.second_retry_edge_length_scale * h);
+    expect_valid_junction_mesh(label + " (second retry)", it->mesh, c, h, 0.6);
+    junctions::JunctionOptions one_retry;
+    one_retry.target_edge_length = h;
+    one_retry.second_retry_edge_length_scale = 0;
+    const auto second =
+        junctions::mesh_junction(it->mesh, junctions::boundary_loops(it->mesh), one_retry);
+    EXPECT_NE(second.failure, "") << label << ": without the second retry the patch fails";
+    EXPECT_EQ(second.stats.attempts, 2) << label;
+    one_retry.second_retry_edge_length_scale = 0.6;
+    one_retry.second_retry_max_faces = int64_t(it->mesh.n_faces()) - 1;
+    const auto too_large =
+        junctions::mesh_junction(it->mesh, junctions::boundary_loops(it->mesh), one_retry);
+    EXPECT_EQ(too_large.stats.attempts, 2) << label << ": over second_retry_max_faces";
+  }
 }
 
 // The 4-hole sphere at h = diagonal/7 folds at h (a trace gets stuck); the retry at 0.9·h meshes
@@ -1200,6 +1287,14 @@ TEST(JunctionMesher, RejectsBadInput) {
   bad = o;
   bad.retry_max_faces = -1;
   EXPECT_THROW(junctions::mesh_junction(m, loops, bad), InvalidInput) << "retry_max_faces < 0";
+  bad.retry_max_faces = 4000;
+  bad.second_retry_edge_length_scale = 1.5;
+  EXPECT_THROW(junctions::mesh_junction(m, loops, bad), InvalidInput)
+      << "second_retry_edge_length_scale > 1";
+  bad.second_retry_edge_length_scale = 0.6;
+  bad.second_retry_max_faces = -1;
+  EXPECT_THROW(junctions::mesh_junction(m, loops, bad), InvalidInput)
+      << "second_retry_max_faces < 0";
 }
 
 }  // namespace

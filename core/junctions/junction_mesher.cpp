@@ -18,6 +18,7 @@
 #include <chrono>
 #include <cmath>
 #include <deque>
+#include <limits>
 #include <map>
 
 namespace angiomesh::junctions {
@@ -86,6 +87,15 @@ void check_input(const TriMesh& patch, const std::vector<std::vector<int32_t>>& 
                                         " is outside (0, 1]");
   if (options.retry_max_faces < 0)
     throw InvalidInput("junctions", "retry_max_faces " + std::to_string(options.retry_max_faces) +
+                                        " is negative");
+  if (!(options.second_retry_edge_length_scale >= 0 &&
+        options.second_retry_edge_length_scale <= 1))
+    throw InvalidInput("junctions", "second_retry_edge_length_scale " +
+                                        std::to_string(options.second_retry_edge_length_scale) +
+                                        " is outside [0, 1]");
+  if (options.second_retry_max_faces < 0)
+    throw InvalidInput("junctions", "second_retry_max_faces " +
+                                        std::to_string(options.second_retry_max_faces) +
                                         " is negative");
   if (patch.n_faces() == 0) throw InvalidInput("junctions", "the junction patch has no faces");
   for (auto v : patch.vertices())
@@ -421,25 +431,42 @@ class Mesher {
 JunctionMesh mesh_junction(const TriMesh& patch, const std::vector<std::vector<int32_t>>& loops,
                            const JunctionOptions& options) {
   const auto t0 = std::chrono::steady_clock::now();
-  JunctionMesh first = Mesher(patch, loops, options).run();
-  first.stats.edge_length = options.target_edge_length;
-  if (first.failure.empty() || int64_t(patch.n_faces()) > options.retry_max_faces) return first;
-  // One retry at a slightly finer h: measured on the phantoms and AVM, it meshes about a fifth
-  // of the patches whose first attempt fails (bumpy caps, clustered singularities), where the
-  // greedy rounding at h took a folding path.
-  JunctionOptions retry = options;
-  retry.target_edge_length = options.target_edge_length * options.retry_edge_length_scale;
-  JunctionMesh second = Mesher(patch, loops, retry).run();
-  second.stats.attempts = 2;
-  second.stats.edge_length = retry.target_edge_length;
-  second.stats.first_failure = first.failure;
-  second.stats.parametrisation_seconds += first.stats.parametrisation_seconds;
-  second.stats.seconds =
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  if (!second.failure.empty())
-    second.failure = fmt::format("{}; at {:g}·h: {}", first.failure,
-                                 options.retry_edge_length_scale, second.failure);
-  return second;
+  // Retries at a finer h, each only on patches up to its size. Measured on the phantoms and AVM:
+  // 0.9·h meshes about a fifth of the patches whose first attempt fails (bumpy caps, clustered
+  // singularities), where the greedy rounding at h took a folding path; 0.6·h meshes the small
+  // caps that fail at both (a +1/4 singularity one ring from the interface, folds at a sharp
+  // tip): their singularities are then several quads from the interface, and their quads finer
+  // than their neighbours', which the tubes take as they come.
+  const struct {
+    double scale;
+    int64_t max_faces;
+  } attempts[] = {{1.0, std::numeric_limits<int64_t>::max()},
+                  {options.retry_edge_length_scale, options.retry_max_faces},
+                  {options.second_retry_edge_length_scale, options.second_retry_max_faces}};
+  JunctionMesh result;
+  std::string failures, first_failure;
+  double parametrisation_seconds = 0;
+  for (int k = 0; k < 3; ++k) {
+    const auto& attempt = attempts[k];
+    if (k > 0 && (!(attempt.scale > 0) || int64_t(patch.n_faces()) > attempt.max_faces)) break;
+    JunctionOptions o = options;
+    o.target_edge_length = options.target_edge_length * attempt.scale;
+    result = Mesher(patch, loops, o).run();
+    parametrisation_seconds += result.stats.parametrisation_seconds;
+    result.stats.attempts = k + 1;
+    result.stats.edge_length = o.target_edge_length;
+    result.stats.parametrisation_seconds = parametrisation_seconds;
+    result.stats.first_failure = first_failure;
+    if (k > 0)
+      result.stats.seconds =
+          std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    if (result.failure.empty()) return result;
+    failures = k == 0 ? result.failure
+                      : fmt::format("{}; at {:g}·h: {}", failures, attempt.scale, result.failure);
+    if (k == 0) first_failure = result.failure;
+    result.failure = failures;
+  }
+  return result;
 }
 
 std::vector<std::vector<int32_t>> boundary_loops(const TriMesh& patch) { return loops_of(patch); }

@@ -35,6 +35,12 @@ struct JunctionOptions {
   int64_t retry_max_faces = 4000;  // only patches of at most this many triangles are retried
                                    // (a large patch that fails costs seconds and rarely meshes at
                                    // the retry); 0: no retry, ≥ 0
+  double second_retry_edge_length_scale = 0.6;  // a patch whose retry fails too is meshed once
+                                                // more at this fraction of h (much finer quads
+                                                // over a small, strongly curved cap); 0: none,
+                                                // [0, 1]
+  int64_t second_retry_max_faces = 2000;  // only patches of at most this many triangles get the
+                                          // second retry (small patches: cheap), ≥ 0
 };
 
 struct JunctionStats {
@@ -51,7 +57,9 @@ struct JunctionStats {
   double parametrisation_seconds = 0; // of `seconds`, the mixed-integer solve
   int64_t relax_iterations = 0;       // smoothing steps spent removing darts (0: none needed)
   int64_t attempts = 1;               // 2: the first attempt failed and the retry at
-                                      // retry_edge_length_scale·h was kept (see mesh_junction)
+                                      // retry_edge_length_scale·h was kept; 3: the retry failed
+                                      // too and the second retry's result was kept (see
+                                      // mesh_junction)
   double edge_length = 0;             // mm, the quad edge length of the kept attempt
   std::string first_failure;          // why the first attempt failed (empty if it did not)
 };
@@ -69,11 +77,14 @@ struct JunctionMesh {
 // If the first attempt fails a check and the patch has at most retry_max_faces triangles, the
 // chain is run once more at retry_edge_length_scale·h (slightly finer quads: the greedy rounding
 // takes another path and bumpy caps are better resolved) and that result is returned, valid or
-// not; stats.attempts, edge_length and first_failure say so.
+// not; stats.attempts, edge_length and first_failure say so. If the retry fails too and the
+// patch has at most second_retry_max_faces triangles, once more at
+// second_retry_edge_length_scale·h, and that result is returned.
 // `loops`: the patch's boundary loops as patch vertex indices, each in the direction of its
 // boundary halfedges (loop[i] → loop[i+1] is a boundary halfedge, i.e. one without a face).
 // Throws InvalidInput for bad input: h not > 0, stiffening_iterations outside [0, 100],
-// retry_edge_length_scale outside (0, 1], retry_max_faces < 0, a patch
+// retry_edge_length_scale outside (0, 1], retry_max_faces < 0, second_retry_edge_length_scale
+// outside [0, 1], second_retry_max_faces < 0, a patch
 // that is not one manifold component homeomorphic to a sphere with k ≥ 1 holes, loops that are not
 // exactly its boundary loops. Failures of the method on valid input are reported in `failure`.
 JunctionMesh mesh_junction(const TriMesh& patch, const std::vector<std::vector<int32_t>>& loops,

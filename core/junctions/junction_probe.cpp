@@ -150,9 +150,10 @@ void detail(const TriMesh& input, double h) {
   const auto rings = boundary_rings(m);
   po.rounding = junctions::Rounding::kNone;
   const auto relaxed = junctions::parametrise(m, field, cut, po);
-  std::printf("detail: %zu faces, %lld solves, %lld passes, %lld flipped, energy %.4g (relaxed "
-              "%.4g), %.3f s\n",
-              m.n_faces(), (long long)param.solves, (long long)param.stiffening_iterations,
+  std::printf("detail: %zu faces, %lld solves (%lld factorised), %lld passes, %lld flipped, "
+              "energy %.4g (relaxed %.4g), %.3f s\n",
+              m.n_faces(), (long long)param.solves, (long long)param.full_solves,
+              (long long)param.stiffening_iterations,
               (long long)param.flipped_faces, param.energy, param.relaxed_energy, param.seconds);
   for (const auto& s : field.singularities) {
     std::printf("  singularity v%d index %+d/4 rings %d uv", s.vertex, s.quarter_turns,

@@ -60,6 +60,7 @@ class Eliminator {
   double add(const Row& row, double rhs) {
     last_pivot_ = -1;
     last_users_.clear();
+    last_fixing_ = fixings_.size() + 1;
     Expr r = reduce(row, rhs);
     if (r.terms.empty()) return std::abs(r.constant);
     int32_t p = r.terms.begin()->first;
@@ -96,10 +97,25 @@ class Eliminator {
     return 0;
   }
 
+  // Adds the equality x_var = value (add() with a one-term row) and logs it in fixings() when it
+  // eliminated a variable.
+  double fix(int32_t var, double value) {
+    const double residual = add(Row{{var, 1.0}}, value);
+    if (last_pivot_ >= 0) {
+      fixings_.emplace_back(var, value);
+      last_fixing_ = fixings_.size();
+    }
+    return residual;
+  }
+  // The (variable, value) equalities fix() added, in order, each independent of the others and of
+  // the add() rows before it.
+  const std::vector<std::pair<int32_t, double>>& fixings() const { return fixings_; }
+
   // Changes the right-hand side of the last add() by delta (no-op if it was redundant): the
   // elimination is linear, so only the constants of the pivot and of its users move.
   void shift_last(double delta) {
     if (last_pivot_ < 0) return;
+    if (last_fixing_ == fixings_.size()) fixings_.back().second += delta;
     const double d = delta / last_coefficient_;
     expr_[size_t(last_pivot_)]->constant += d;
     for (const auto& [u, c] : last_users_) expr_[size_t(u)]->constant += c * d;
@@ -140,6 +156,8 @@ class Eliminator {
   int32_t last_pivot_ = -1;  // the variable the last add() eliminated, −1 if redundant
   double last_coefficient_ = 1;
   std::vector<std::pair<int32_t, double>> last_users_;  // (expression, coefficient of the pivot)
+  std::vector<std::pair<int32_t, double>> fixings_;
+  size_t last_fixing_ = 0;  // fixings_.size() after the last add() if it was a logged fix()
 };
 
 double evaluate(const Row& row, const Eigen::VectorXd& x) {
@@ -180,6 +198,7 @@ class Parametriser {
     fix_null_space();          // one wedge at (0, 0)
     singularity_quantities();  // singular wedges at integer points
     const Eliminator equalities = *elim_;
+    base_elim_ = &equalities;
     stiffness_.assign(mesh_.n_faces(), 1.0);
     max_solves_ = std::clamp<int64_t>(int64_t(kSolveWork / double(mesh_.n_faces())), 8,
                                       kMaxTotalSolves);
@@ -243,6 +262,7 @@ class Parametriser {
       if (folds == 0 || pass == options_.stiffening_iterations || out_.solves >= max_solves_)
         break;
       stiffness_ = pass_stiffness;
+      base_.valid = false;
       x_ = rounded_x;
       stiffen();  // MIQ's local stiffening, then round again
       ++out_.stiffening_iterations;
@@ -484,18 +504,62 @@ class Parametriser {
     return var;
   }
 
-  // Least squares in the free variables y, x = P y + q: (AP)ᵀ(AP) y = (AP)ᵀ(b − Aq).
+  // Least squares in the free variables y, x = P y + q: (AP)ᵀ(AP) y = (AP)ᵀ(b − Aq). Through the
+  // base factorisation and the Schur complement of the fixings when it applies (fixings_solve),
+  // else by the elimination's own normal equations.
   void solve() {
+    ++out_.solves;
+    Eigen::VectorXd y;
+    const std::vector<int32_t>* column = nullptr;
+    if (fixings_solve(y)) {
+      column = &base_.column;
+    } else {
+      ++out_.full_solves;
+      std::vector<int32_t> free;
+      free_columns(*elim_, reduced_column_, free);
+      y = normal_equations(*elim_, reduced_column_, int32_t(free.size()), &reduced_ldlt_,
+                           reduced_pattern_);
+      column = &reduced_column_;
+    }
     const auto& el = *elim_;
-    std::vector<int32_t> column(size_t(variables_), -1);
-    std::vector<int32_t> free;
+    x_.resize(variables_);
+    for (int32_t i = 0; i < variables_; ++i)
+      if (el.is_free(i)) x_[i] = y[(*column)[size_t(i)]];
+    for (int32_t i = 0; i < variables_; ++i) {
+      if (el.is_free(i)) continue;
+      const auto& e = el.expr(i);
+      double v = e.constant;
+      for (const auto& [j, c] : e.terms) v += c * x_[j];
+      x_[i] = v;
+    }
+  }
+
+  // column[i]: the index of variable i among the free variables of el (in order), −1 if
+  // eliminated; `free` lists them.
+  void free_columns(const Eliminator& el, std::vector<int32_t>& column,
+                    std::vector<int32_t>& free) const {
+    column.assign(size_t(variables_), -1);
+    free.clear();
     for (int32_t i = 0; i < variables_; ++i)
       if (el.is_free(i)) {
         column[size_t(i)] = int32_t(free.size());
         free.push_back(i);
       }
-    const int32_t n = int32_t(free.size());
+  }
+
+  // The sparsity pattern of a factorised matrix (compressed columns).
+  struct Pattern {
+    std::vector<int> outer, inner;
+  };
+
+  // Solves the normal equations of the energy over the n free variables of el; keeps the
+  // factorisation in `keep` if given (its symbolic analysis is reused when M has `pattern`).
+  Eigen::VectorXd normal_equations(
+      const Eliminator& el, const std::vector<int32_t>& column, int32_t n,
+      Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>>* keep, Pattern& pattern,
+      Eigen::VectorXd* keep_rhs = nullptr) const {
     std::vector<Eigen::Triplet<double>> triplets;
+    triplets.reserve(3 * energy_.size());
     Eigen::VectorXd b(Eigen::Index(energy_.size()));
     for (size_t r = 0; r < energy_.size(); ++r) {
       const auto& row = energy_[r];
@@ -515,31 +579,180 @@ class Parametriser {
       }
       b[Eigen::Index(r)] = rhs;
     }
-    Eigen::VectorXd y = Eigen::VectorXd::Zero(n);
-    if (n > 0) {
-      Eigen::SparseMatrix<double> AP(Eigen::Index(energy_.size()), n);
-      AP.setFromTriplets(triplets.begin(), triplets.end());
-      const Eigen::SparseMatrix<double> M = AP.transpose() * AP;
-      // A free translation that no wedge uses would make M singular; a tiny ridge keeps it SPD
-      // and leaves the solution unchanged to round-off.
-      const double ridge = 1e-12 * M.diagonal().sum() / n;
-      Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>> ldlt;
-      ldlt.setShift(ridge);
-      ldlt.compute(M);
-      if (ldlt.info() != Eigen::Success)
-        throw InternalError("junctions", "parametrisation: the factorisation failed");
-      y = ldlt.solve(AP.transpose() * b);
+    if (n == 0) return Eigen::VectorXd::Zero(0);
+    Eigen::SparseMatrix<double> AP(Eigen::Index(energy_.size()), n);
+    AP.setFromTriplets(triplets.begin(), triplets.end());
+    const Eigen::SparseMatrix<double> M = AP.transpose() * AP;
+    // A free translation that no wedge uses would make M singular; a tiny ridge keeps it SPD
+    // and leaves the solution unchanged to round-off.
+    const double ridge = 1e-12 * M.diagonal().sum() / n;
+    Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>> local;
+    auto& ldlt = keep ? *keep : local;
+    ldlt.setShift(ridge);
+    // The ordering (AMD) and symbolic analysis depend on M's pattern only, which the weights do
+    // not change: kept with the factorisation while the pattern is the same.
+    const bool same = keep && size_t(M.nonZeros()) == pattern.inner.size() &&
+                      std::equal(M.outerIndexPtr(), M.outerIndexPtr() + M.outerSize() + 1,
+                                 pattern.outer.begin(), pattern.outer.end()) &&
+                      std::equal(M.innerIndexPtr(), M.innerIndexPtr() + M.nonZeros(),
+                                 pattern.inner.begin(), pattern.inner.end());
+    if (!same) {
+      ldlt.analyzePattern(M);
+      pattern.outer.assign(M.outerIndexPtr(), M.outerIndexPtr() + M.outerSize() + 1);
+      pattern.inner.assign(M.innerIndexPtr(), M.innerIndexPtr() + M.nonZeros());
     }
-    ++out_.solves;
-    x_.resize(variables_);
-    for (int32_t k = 0; k < n; ++k) x_[free[size_t(k)]] = y[k];
-    for (int32_t i = 0; i < variables_; ++i) {
-      if (el.is_free(i)) continue;
-      const auto& e = el.expr(i);
-      double v = e.constant;
-      for (const auto& [j, c] : e.terms) v += c * x_[j];
-      x_[i] = v;
+    ldlt.factorize(M);
+    if (ldlt.info() != Eigen::Success)
+      throw InternalError("junctions", "parametrisation: the factorisation failed");
+    Eigen::VectorXd g = AP.transpose() * b;
+    Eigen::VectorXd y = ldlt.solve(g);
+    if (keep_rhs) *keep_rhs = std::move(g);
+    return y;
+  }
+
+  // A fixing's variable as an affine form of the base's free variables (columns).
+  struct BaseRow {
+    std::vector<std::pair<Eigen::Index, double>> terms;
+    double constant = 0;
+  };
+  // A column of W: indices (ascending) and values of the nonzeros.
+  struct SparseColumn {
+    std::vector<Eigen::Index> index;
+    std::vector<double> value;
+  };
+
+  // The rounding's equalities x_v = n_v are few next to the unknowns, and between two stiffenings
+  // the energy does not change: its normal equations M y = g over the free variables of the base
+  // equalities (transitions, interfaces, null space) are factorised once (M + εI = Pᵀ L D Lᵀ P),
+  // and each solve adds the fixings C y = d through their Schur complement
+  // S = C M⁻¹ Cᵀ = Wᵀ D⁻¹ W, W = L⁻¹ P Cᵀ: y = M⁻¹ (g − Cᵀ λ), S λ = C M⁻¹ g − d. A fixing's
+  // column of W is a forward solve of a one- or few-term right side, nonzero only on its
+  // elimination-tree path, so it is cheap and sparse; S's Cholesky factor grows one fixing at a
+  // time and keeps its prefix while the fixings' order does. The same minimiser as eliminating the
+  // fixings (to round-off), with one back substitution per solve instead of a factorisation.
+  // Returns false where it does not apply: the base factorisation is of other weights and fixings
+  // were added since (the stiffened re-solves), more than kMaxSchurFixings fixings, or one that is
+  // numerically dependent on the others.
+  bool fixings_solve(Eigen::VectorXd& y) {
+    if (options_.solves != RoundingSolves::kSchurComplement) return false;
+    const auto& fixings = elim_->fixings();
+    if (!base_.valid) {
+      if (!fixings.empty()) return false;
+      free_columns(*base_elim_, base_.column, base_.free);
+      base_.g = Eigen::VectorXd();
+      base_.y0 = normal_equations(*base_elim_, base_.column, int32_t(base_.free.size()),
+                                  &base_.ldlt, base_.pattern, &base_.g);
+      base_.order.clear();
+      base_.pool_index.assign(size_t(variables_), -1);
+      base_.c.clear();
+      base_.w.clear();
+      base_.scratch = Eigen::VectorXd::Zero(Eigen::Index(base_.free.size()));
+      base_.valid = true;
     }
+    const Eigen::Index n = Eigen::Index(base_.free.size());
+    if (n == 0 || int64_t(fixings.size()) > kMaxSchurFixings) return false;
+    size_t common = 0;
+    while (common < base_.order.size() && common < fixings.size() &&
+           base_.order[common] == fixings[common].first)
+      ++common;
+    base_.order.resize(common);
+    for (size_t j = common; j < fixings.size(); ++j) {
+      const int32_t var = fixings[j].first;
+      if (base_.pool_index[size_t(var)] >= 0) continue;
+      base_.pool_index[size_t(var)] = int32_t(base_.c.size());
+      base_.c.push_back(base_row(var));
+      base_.w.push_back(forward(base_.c.back()));
+    }
+    const Eigen::VectorXd& D = base_.ldlt.vectorD();
+    Eigen::VectorXd& spread = base_.scratch;  // D⁻¹ w_j, dense, while S's new row is computed
+    auto dot = [&](const SparseColumn& a) {
+      double sum = 0;
+      for (size_t i = 0; i < a.index.size(); ++i) sum += a.value[i] * spread[a.index[i]];
+      return sum;
+    };
+    for (size_t j = common; j < fixings.size(); ++j) {  // grow the Cholesky factor of S
+      const SparseColumn& wj = base_.w[size_t(base_.pool_index[size_t(fixings[j].first)])];
+      const Eigen::Index m = Eigen::Index(j);
+      if (base_.L.rows() <= m) {
+        const Eigen::Index size = std::min<Eigen::Index>(2 * m + 16, kMaxSchurFixings);
+        base_.L.conservativeResize(size, size);
+      }
+      for (size_t i = 0; i < wj.index.size(); ++i)
+        spread[wj.index[i]] = wj.value[i] / D[wj.index[i]];
+      Eigen::VectorXd s(m);
+      for (size_t i = 0; i < j; ++i)
+        s[Eigen::Index(i)] = dot(base_.w[size_t(base_.pool_index[size_t(base_.order[i])])]);
+      const double diagonal = dot(wj);
+      for (Eigen::Index i : wj.index) spread[i] = 0;
+      if (m > 0) {
+        base_.L.topLeftCorner(m, m).triangularView<Eigen::Lower>().solveInPlace(s);
+        base_.L.block(m, 0, 1, m) = s.transpose();
+      }
+      const double pivot = diagonal - s.squaredNorm();
+      if (!(pivot > 1e-10 * diagonal)) return false;
+      base_.L(m, m) = std::sqrt(pivot);
+      base_.order.push_back(fixings[j].first);
+    }
+    const Eigen::Index k = Eigen::Index(fixings.size());
+    if (k == 0) {
+      y = base_.y0;
+      return true;
+    }
+    Eigen::VectorXd lambda(k);
+    for (Eigen::Index i = 0; i < k; ++i) {
+      const BaseRow& c = base_.c[size_t(base_.pool_index[size_t(fixings[size_t(i)].first)])];
+      double r = c.constant - fixings[size_t(i)].second;
+      for (const auto& [col, a] : c.terms) r += a * base_.y0[col];
+      lambda[i] = r;
+    }
+    const auto L = base_.L.topLeftCorner(k, k).triangularView<Eigen::Lower>();
+    L.solveInPlace(lambda);
+    L.transpose().solveInPlace(lambda);
+    Eigen::VectorXd rhs = base_.g;
+    for (Eigen::Index i = 0; i < k; ++i)
+      for (const auto& [col, a] :
+           base_.c[size_t(base_.pool_index[size_t(fixings[size_t(i)].first)])].terms)
+        rhs[col] -= a * lambda[i];
+    y = base_.ldlt.solve(rhs);
+    return true;
+  }
+
+  // L⁻¹ P cᵀ for the base factorisation: a forward substitution that skips the zero entries, so
+  // it touches only the elimination-tree paths of c's terms.
+  SparseColumn forward(const BaseRow& c) {
+    const Eigen::Index n = base_.scratch.size();
+    Eigen::VectorXd& t = base_.scratch;
+    const auto& P = base_.ldlt.permutationP().indices();
+    Eigen::Index first = n;
+    for (const auto& [col, a] : c.terms) {
+      const Eigen::Index r = P.size() > 0 ? Eigen::Index(P[col]) : col;
+      t[r] += a;
+      first = std::min(first, r);
+    }
+    const auto& L = base_.ldlt.matrixL().nestedExpression();  // strictly lower, unit diagonal
+    SparseColumn w;
+    for (Eigen::Index j = first; j < n; ++j) {
+      const double tj = t[j];
+      if (tj == 0) continue;
+      t[j] = 0;
+      w.index.push_back(j);
+      w.value.push_back(tj);
+      for (Eigen::SparseMatrix<double>::InnerIterator it(L, j); it; ++it)
+        t[it.index()] -= it.value() * tj;
+    }
+    return w;
+  }
+
+  BaseRow base_row(int32_t var) const {
+    BaseRow out;
+    if (base_.column[size_t(var)] >= 0) {
+      out.terms.emplace_back(base_.column[size_t(var)], 1.0);
+      return out;
+    }
+    const auto& e = base_elim_->expr(var);
+    out.constant = e.constant;
+    for (const auto& [j, a] : e.terms) out.terms.emplace_back(base_.column[size_t(j)], a);
+    return out;
   }
 
   double energy() const {
@@ -567,6 +780,7 @@ class Parametriser {
     }
     for (size_t f = 0; f < stiffness_.size(); ++f)
       stiffness_[f] *= 1 + std::sqrt(squared[f] / (2 * area[f]));
+    base_.valid = false;
   }
 
   // Faces whose (u, v) triangle has signed area ≤ 0 in the current solution.
@@ -659,7 +873,7 @@ class Parametriser {
     Eigen::VectorXd first_x = std::move(x_);
     elim_ = std::move(before);
     x_ = std::move(x_before);
-    elim_->add(Row{{var, 1.0}}, other);
+    elim_->fix(var, other);
     solve();
     if (score() < first) return;
     elim_ = std::move(first_elim);
@@ -673,7 +887,7 @@ class Parametriser {
     const int32_t var = quantities_[size_t(q)];
     const double value = elim_->value(var, x_);
     const double nearest = separated_integer(var, value);
-    elim_->add(Row{{var, 1.0}}, nearest);
+    elim_->fix(var, nearest);
     ++out_.rounded;
     const int64_t fractional = touched_fractions();
     if (fractional == 0 || nearest != std::round(value)) return fractional_before;
@@ -765,6 +979,27 @@ class Parametriser {
   std::vector<std::vector<std::pair<int32_t, int32_t>>> separation_;
   Eigen::VectorXd x_;
   std::vector<double> stiffness_;  // #F, the weight of each face's energy (MIQ's stiffening)
+  // The base of fixings_solve(): the energy's normal equations over the free variables of the
+  // base equalities, factorised for the current stiffness, and the fixings seen since.
+  struct Base {
+    bool valid = false;  // factorised for the current stiffness_
+    std::vector<int32_t> column, free;  // variable → column (−1 if eliminated); the columns
+    Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>> ldlt;
+    Pattern pattern;                     // of the matrix ldlt analysed
+    Eigen::VectorXd g, y0;               // the right side, the solution without fixings
+    std::vector<int32_t> pool_index;     // variable → its row in c and column in w, −1 if none
+    std::vector<BaseRow> c;              // the fixings' rows
+    std::vector<SparseColumn> w;         // L⁻¹ P cᵀ per row of c
+    Eigen::VectorXd scratch;             // zero between uses
+    std::vector<int32_t> order;          // the fixings factorised in L, in order
+    Eigen::MatrixXd L;                   // lower Cholesky factor of S over `order` (top left)
+  } base_;
+  const Eliminator* base_elim_ = nullptr;  // the base equalities (run()'s `equalities`)
+  std::vector<int32_t> reduced_column_;    // scratch of the full solve
+  Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>> reduced_ldlt_;  // the full solve's, kept
+  Pattern reduced_pattern_;  // for its analysis (the stiffened re-solves share one pattern)
+  // Fixings fixings_solve() handles (S is dense: 1500² doubles, 18 MB); beyond, the full solve.
+  static constexpr int64_t kMaxSchurFixings = 1500;
 };
 
 }  // namespace

@@ -36,6 +36,12 @@
 // 5 re-solves with stiffened faces keep the integers; then the whole rounding is re-run with the
 // stiffened weights (MIQ's local stiffening), up to stiffening_iterations times and until 150
 // solves; the least folded pass is returned.
+// Solves: the rounded integers are fixings x_v = n of single variables, and between two
+// stiffenings the weights do not change, so the normal equations over the free variables of the
+// transitions, interfaces and null space are factorised once per pass and each rounding solve adds
+// the fixings through their Schur complement C M⁻¹ Cᵀ (its Cholesky factor grown one fixing at a
+// time, M⁻¹Cᵀ's forward half sparse along the elimination tree); only the stiffened re-solves
+// with the integers kept factorise the eliminated system (its ordering kept while its pattern is).
 #include "angiomesh/junctions/cross_field.h"
 #include "angiomesh/junctions/cut_graph.h"
 #include "angiomesh/mesh/mesh.h"
@@ -51,11 +57,19 @@ enum class Rounding {
   kNone,    // the relaxed (continuous) solution with the same equalities; for comparison
 };
 
+// How the solves of a rounding pass are done; the same minimiser either way (to round-off).
+enum class RoundingSolves {
+  kSchurComplement,  // one factorisation per pass (per stiffening), the fixed integers added
+                     // through their Schur complement: a back substitution per solve
+  kFactorise,        // the eliminated system factorised for every solve; for comparison
+};
+
 struct ParametrisationOptions {
   double target_edge_length = 0;     // h, in the patch's units (mm); must be > 0
   Rounding rounding = Rounding::kGreedy;  // how integer quantities are treated
   int stiffening_iterations = 10;    // rounding passes re-run with stiffened faces while (u, v)
                                      // folds, [0, 100]
+  RoundingSolves solves = RoundingSolves::kSchurComplement;  // how a pass's solves are done
 };
 
 struct Transition {
@@ -73,9 +87,11 @@ struct Parametrisation {
   double relaxed_energy = 0;         // the energy of the first, continuous solve
   int64_t integer_quantities = 0;    // integer quantities considered (before redundancy)
   int64_t rounded = 0;               // those fixed by a rounding step (the rest were implied)
-  int64_t solves = 0;                // factorisations + solves, all passes
+  int64_t solves = 0;                // solves (least-squares minimisations), all passes
   int64_t stiffening_iterations = 0;  // rounding passes after the first
   int64_t stiffened_solves = 0;       // re-solves with stiffened faces and the integers kept
+  int64_t full_solves = 0;  // of `solves`, those that factorised the eliminated system (the rest
+                            // reused the pass's factorisation through the Schur complement)
   int64_t flipped_faces = 0;         // faces with (u, v) signed area ≤ 0
   double max_constraint_residual = 0;  // largest violation of a transition or boundary equality
   double seconds = 0;
