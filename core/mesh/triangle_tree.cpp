@@ -78,14 +78,9 @@ void TriangleTree::build_all(const std::vector<Triangle>& input,
   items_ = {};
 }
 
-double TriangleTree::squared_distance(const Eigen::Vector3d& q, int32_t& hint) const {
-  const auto squared = [&](int32_t i) {
-    const auto& t = triangles_[size_t(i)];
-    return (closest_on_triangle(q, t[0], t[1], t[2]) - q).squaredNorm();
-  };
-  double best = std::numeric_limits<double>::infinity();
-  if (nodes_.empty()) return best;
-  if (hint >= 0) best = squared(hint);
+template <class Leaf>
+void TriangleTree::descend(const Eigen::Vector3d& q, const double& best, Leaf&& leaf) const {
+  if (nodes_.empty()) return;
   std::array<std::pair<int32_t, double>, 96> stack;
   int top = 0;
   stack[top++] = {0, box_distance(nodes_[0], q)};
@@ -94,51 +89,7 @@ double TriangleTree::squared_distance(const Eigen::Vector3d& q, int32_t& hint) c
     if (d >= best) continue;
     const Node& node = nodes_[size_t(index)];
     if (node.count > 0) {
-      for (int32_t i = node.first; i < node.first + node.count; ++i) {
-        const double d2 = squared(i);
-        if (d2 < best) {
-          best = d2;
-          hint = i;
-        }
-      }
-      continue;
-    }
-    const int32_t l = index + 1, r = node.first;
-    const double dl = box_distance(nodes_[size_t(l)], q), dr = box_distance(nodes_[size_t(r)], q);
-    if (dl < dr) {
-      if (dr < best) stack[top++] = {r, dr};
-      if (dl < best) stack[top++] = {l, dl};
-    } else {
-      if (dl < best) stack[top++] = {l, dl};
-      if (dr < best) stack[top++] = {r, dr};
-    }
-  }
-  return best;
-}
-
-Eigen::Vector3d TriangleTree::closest_point(const Eigen::Vector3d& q,
-                                            const Eigen::Vector3d* facing) const {
-  double best = std::numeric_limits<double>::infinity();
-  Eigen::Vector3d closest = q;
-  if (nodes_.empty()) return closest;
-  std::array<std::pair<int32_t, double>, 96> stack;
-  int top = 0;
-  stack[top++] = {0, box_distance(nodes_[0], q)};
-  while (top > 0) {
-    const auto [index, d] = stack[--top];
-    if (d >= best) continue;
-    const Node& node = nodes_[size_t(index)];
-    if (node.count > 0) {
-      for (int32_t i = node.first; i < node.first + node.count; ++i) {
-        if (facing && normals_[size_t(i)].dot(*facing) <= 0) continue;
-        const auto& t = triangles_[size_t(i)];
-        const Eigen::Vector3d x = closest_on_triangle(q, t[0], t[1], t[2]);
-        const double d2 = (x - q).squaredNorm();
-        if (d2 < best) {
-          best = d2;
-          closest = x;
-        }
-      }
+      for (int32_t i = node.first; i < node.first + node.count; ++i) leaf(i);
       continue;
     }
     const int32_t l = index + 1, r = node.first;  // left child follows its parent
@@ -151,6 +102,39 @@ Eigen::Vector3d TriangleTree::closest_point(const Eigen::Vector3d& q,
       if (dr < best) stack[top++] = {r, dr};
     }
   }
+}
+
+double TriangleTree::squared_distance(const Eigen::Vector3d& q, int32_t& hint) const {
+  const auto squared = [&](int32_t i) {
+    const auto& t = triangles_[size_t(i)];
+    return (closest_on_triangle(q, t[0], t[1], t[2]) - q).squaredNorm();
+  };
+  double best = std::numeric_limits<double>::infinity();
+  if (hint >= 0 && size_t(hint) < triangles_.size()) best = squared(hint);
+  descend(q, best, [&](int32_t i) {
+    const double d2 = squared(i);
+    if (d2 < best) {
+      best = d2;
+      hint = i;
+    }
+  });
+  return best;
+}
+
+Eigen::Vector3d TriangleTree::closest_point(const Eigen::Vector3d& q,
+                                            const Eigen::Vector3d* facing) const {
+  double best = std::numeric_limits<double>::infinity();
+  Eigen::Vector3d closest = q;
+  descend(q, best, [&](int32_t i) {
+    if (facing && normals_[size_t(i)].dot(*facing) <= 0) return;
+    const auto& t = triangles_[size_t(i)];
+    const Eigen::Vector3d x = closest_on_triangle(q, t[0], t[1], t[2]);
+    const double d2 = (x - q).squaredNorm();
+    if (d2 < best) {
+      best = d2;
+      closest = x;
+    }
+  });
   return closest;
 }
 

@@ -62,6 +62,10 @@ class TriangleTree {
              int32_t begin, int32_t end, int32_t index);
   void build_all(const std::vector<Triangle>& input,
                  const std::vector<std::array<int32_t, 3>>& corners);
+  // The nearest-first descent shared by the distance queries: leaf(i) for every triangle i of a
+  // leaf whose box is nearer than `best` (a squared distance that leaf lowers).
+  template <class Leaf>
+  void descend(const Eigen::Vector3d& q, const double& best, Leaf&& leaf) const;
 
   std::vector<Item> items_;  // only while building
   std::vector<std::array<Eigen::Vector3d, 3>> triangles_;  // tree order
