@@ -9,6 +9,7 @@
 #include "angiomesh/mesh/report.h"
 #include "angiomesh/phantom/phantom.h"
 #include "angiomesh/pipeline/pipeline.h"
+#include "angiomesh/util/allocator.h"
 #include "angiomesh/util/error.h"
 #include "angiomesh/volume/io.h"
 
@@ -208,6 +209,7 @@ nlohmann::json run_case(const std::string& name, const std::filesystem::path& da
 }  // namespace
 
 int main(int argc, char** argv) {
+  angiomesh::tune_allocator(argv);  // may exec once more: first, before any thread starts
   CLI::App app{"angiomesh-bench: stage timings, memory and quality on one benchmark case"};
   std::string name = "phantom:paper-scale", out, until;
   std::string data = "../shared/data";

@@ -2,6 +2,7 @@
 // server; remote commands talk to angiomesh-server over gRPC.
 #include "commands.h"
 
+#include "angiomesh/util/allocator.h"
 #include "angiomesh/util/error.h"
 
 #include <spdlog/spdlog.h>
@@ -23,6 +24,7 @@ int exit_code_for(const angiomesh::Error& e) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  angiomesh::tune_allocator(argv);  // may exec once more: first, before any thread starts
   CLI::App app{"angiomesh: quad-dominant surface meshes of vessel trees from angiograms"};
   app.require_subcommand(1);
   app.set_version_flag("--version", "angiomesh 0.1.0");

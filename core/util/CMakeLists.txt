@@ -1,3 +1,3 @@
 angiomesh_module(util
-  SOURCES error.cpp progress.cpp
+  SOURCES allocator.cpp error.cpp progress.cpp
   DEPS Eigen3::Eigen spdlog::spdlog nlohmann_json::nlohmann_json Threads::Threads)
