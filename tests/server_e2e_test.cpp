@@ -473,9 +473,12 @@ TEST(ServerE2E, KillNineAndRestartKeepsFinishedJobsAndRequeuesInterruptedOnes) {
                                      quote((tmp / "after.ply").string()));
   ASSERT_EQ(fetched.exit_code, 0) << fetched.output;
   ASSERT_FALSE(d["artifacts"].empty());
+  // Nothing half-written survives the restart. The re-queued job may already be running again
+  // and writing its own new partial files (its work.partial folder), so its folder is left out.
   int partials = 0;
   for (const auto& e : fs::recursive_directory_iterator(data))
-    partials += e.path().filename().string().find(".partial") != std::string::npos;
+    partials += e.path().filename().string().find(".partial") != std::string::npos &&
+                e.path().string().find(running) == std::string::npos;
   EXPECT_EQ(partials, 0) << "no partial files after restart";
   EXPECT_EQ(wait_state(server, running, {"SUCCEEDED", "FAILED", "CANCELLED"}, 120), "SUCCEEDED")
       << "the re-queued job runs to the end";
