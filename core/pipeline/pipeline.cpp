@@ -673,14 +673,14 @@ nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<i
   int64_t meshed_tubes = 0;
   nlohmann::json kept_list = nlohmann::json::array();
   int64_t isotropic = 0, isotropic_for_crossings = 0;
+  tubes::Options isotropic_options = o;  // rings e_target apart
+  isotropic_options.anisotropy = 1;
   for (size_t t = 0; t < meshed.size(); ++t) {
     const auto& in = inputs[t];
     // A tube mesh with an inverted quad or faces that cross each other (a bend much sharper than
     // the ring spacing, a wall pinched by a touching vessel) is not handed on. It is meshed again
     // with rings e_target apart (anisotropy 1), which follows a sharp bend; if that is unusable
     // too, the tube keeps its conditioned triangles, and the stats name it.
-    tubes::Options isotropic_options = o;
-    isotropic_options.anisotropy = 1;
     const bool crosses_another = crossing_tubes.count(segment_of[t]) > 0;
     bool isotropic_tube = false;
     if (!crosses_another && o.anisotropy > 1 && isotropic_tubes.count(segment_of[t])) {
