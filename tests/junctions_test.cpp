@@ -4,6 +4,7 @@
 #include "angiomesh/junctions/cross_field.h"
 #include "angiomesh/junctions/cut_graph.h"
 #include "angiomesh/junctions/junction_mesher.h"
+#include "angiomesh/junctions/recombine.h"
 #include "angiomesh/junctions/parametrisation.h"
 #include "angiomesh/junctions/quad_extraction.h"
 
@@ -854,12 +855,10 @@ double distance_to_segment(const Vector3d& p, const Vector3d& a, const Vector3d&
   return (p - (a + t * e)).norm();
 }
 
-// Meshes `m` and measures the result independently of its own statistics.
-MeshCheck check_mesh(const TriMesh& m, double h) {
+// Measures a junction mesher's result for patch `m` independently of its own statistics.
+MeshCheck measure(const TriMesh& m, junctions::JunctionMesh result) {
   MeshCheck out;
-  junctions::JunctionOptions o;
-  o.target_edge_length = h;
-  out.result = junctions::mesh_junction(m, junctions::boundary_loops(m), o);
+  out.result = std::move(result);
   const PolyMesh& q = out.result.mesh;
   const auto rep = mesh::report(mesh::to_soup(q), nullptr, {false});
   out.manifold = rep.manifold;
@@ -879,6 +878,13 @@ MeshCheck check_mesh(const TriMesh& m, double h) {
       out.worst_boundary_offset = std::max(out.worst_boundary_offset, best);
     }
   return out;
+}
+
+// Meshes `m` by MIQ at edge length h and measures the result.
+MeshCheck check_mesh(const TriMesh& m, double h) {
+  junctions::JunctionOptions o;
+  o.target_edge_length = h;
+  return measure(m, junctions::mesh_junction(m, junctions::boundary_loops(m), o));
 }
 
 void print_mesh(const std::string& name, const TriMesh& m, const MeshCheck& c, double h) {
@@ -1295,6 +1301,149 @@ TEST(JunctionMesher, RejectsBadInput) {
   bad.second_retry_max_faces = -1;
   EXPECT_THROW(junctions::mesh_junction(m, loops, bad), InvalidInput)
       << "second_retry_max_faces < 0";
+}
+
+// ---- The quad fallback: recombination (recombine.h) ----
+
+MeshCheck check_recombined(const TriMesh& m, double h) {
+  junctions::RecombineOptions o;
+  o.target_edge_length = h;
+  return measure(m, junctions::recombine_junction(m, junctions::boundary_loops(m), o));
+}
+
+// Every face a quad, valid to glue: the same checks as MIQ's meshes, with the fallback's looser
+// shape (mean corner angle within 15° of 90°) and size (Hausdorff within h: quads of about h
+// over the patch's triangles).
+void expect_valid_recombined_mesh(const std::string& name, const TriMesh& m, const MeshCheck& c,
+                                  double h) {
+  expect_valid_junction_mesh(name, m, c, h, 1.0);
+  const auto& s = c.result.stats;
+  EXPECT_EQ(s.mesher, "recombined") << name;
+  const auto rep = mesh::report(mesh::to_soup(c.result.mesh), nullptr, {true});
+  EXPECT_EQ(rep.self_intersections, 0) << name;
+  EXPECT_EQ(rep.inverted_faces, 0) << name << ": no concave quad";
+  EXPECT_LT(rep.angle_deviation_mean, 15.0) << name;
+  std::printf("[ junctions ] recombined %s: %zu triangles → %lld quads, %lld irregular, angle "
+              "deviation %.2f°, min scaled Jacobian %.3f, Hausdorff %.3f h, attempts %lld, "
+              "%.3f s\n",
+              name.c_str(), m.n_faces(), (long long)s.quads, (long long)s.irregular_vertices,
+              rep.angle_deviation_mean, s.min_scaled_jacobian, s.hausdorff / h,
+              (long long)s.attempts, s.seconds);
+}
+
+TEST(Recombine, BuiltPatchesBecomeValidQuadMeshes) {
+  for (const auto& p : built_patches()) {
+    const double h = bbox_diagonal(p.mesh) / 10;
+    expect_valid_recombined_mesh(p.name, p.mesh, check_recombined(p.mesh, h), h);
+  }
+}
+
+TEST(Recombine, TreePhantomsJunctionsAndCapsBecomeValidQuadMeshes) {
+  const auto& patches = tree_patches();
+  std::vector<NamedPatch> all;
+  for (size_t i = 0; i < patches.junctions.size(); ++i)
+    all.push_back({"junction " + std::to_string(i), patches.junctions[i]});
+  for (size_t i = 0; i < patches.caps.size(); ++i)
+    all.push_back({"cap " + std::to_string(i), patches.caps[i]});
+  for (const auto& p : all) {
+    // The patches' own edge length (the pipeline's h): coarse triangles at 2h.
+    double length = 0;
+    for (auto e : p.mesh.edges()) length += p.mesh.calc_edge_length(e);
+    const double h = length / double(p.mesh.n_edges());
+    expect_valid_recombined_mesh(p.name, p.mesh, check_recombined(p.mesh, h), h);
+  }
+}
+
+// Boundary samples halve the interface polyline between the coarse boundary vertices: an even
+// count on every interface, each on the polyline, in the loop's direction from its first vertex.
+TEST(Recombine, InterfaceSamplesLieOnThePolylinesInTheLoopsDirection) {
+  const TriMesh m = sphere_with_holes(3, three_holes(), 0.45);
+  const double h = bbox_diagonal(m) / 10;
+  const auto loops = junctions::boundary_loops(m);
+  junctions::RecombineOptions o;
+  o.target_edge_length = h;
+  const auto r = junctions::recombine_junction(m, loops, o);
+  ASSERT_EQ(r.failure, "");
+  ASSERT_EQ(r.boundary.size(), loops.size());
+  for (size_t i = 0; i < loops.size(); ++i) {
+    EXPECT_EQ(r.boundary[i].size() % 2, 0u) << "interface " << i;
+    // Arc length along the loop of each sample, from loops[i][0]: increasing.
+    std::vector<double> at{0};
+    for (size_t j = 0; j < loops[i].size(); ++j)
+      at.push_back(at.back() + (m.point(TriMesh::VertexHandle(loops[i][j])) -
+                                m.point(TriMesh::VertexHandle(loops[i][(j + 1) %
+                                                                       loops[i].size()])))
+                                   .norm());
+    double last = -1;
+    for (int32_t v : r.boundary[i]) {
+      const auto p = to_eigen_point(r.mesh.point(PolyMesh::VertexHandle(v)));
+      double best = 1e300, s = 0;
+      for (size_t j = 0; j < loops[i].size(); ++j) {
+        const auto a = to_eigen_point(m.point(TriMesh::VertexHandle(loops[i][j])));
+        const auto b =
+            to_eigen_point(m.point(TriMesh::VertexHandle(loops[i][(j + 1) % loops[i].size()])));
+        const double d = distance_to_segment(p, a, b);
+        if (d < best) {
+          best = d;
+          s = at[j] + (p - a).norm();
+        }
+      }
+      EXPECT_LT(best, 1e-9 * h) << "interface " << i << ": sample off the polyline";
+      EXPECT_GT(s, last) << "interface " << i << ": samples out of the loop's order";
+      last = s;
+    }
+  }
+}
+
+TEST(Recombine, IsDeterministic) {
+  const TriMesh m = sphere_with_holes(3, four_holes(), 0.4);
+  const double h = bbox_diagonal(m) / 10;
+  const auto a = check_recombined(m, h).result, b = check_recombined(m, h).result;
+  EXPECT_EQ(mesh::to_soup(a.mesh).points, mesh::to_soup(b.mesh).points);
+  EXPECT_EQ(mesh::to_soup(a.mesh).faces, mesh::to_soup(b.mesh).faces);
+  EXPECT_EQ(a.boundary, b.boundary);
+}
+
+// Smoothing is what brings the corners towards 90°: without it the split coarse pairs keep the
+// rhombi's 60°/120°.
+TEST(Recombine, SmoothingStraightensTheCorners) {
+  const TriMesh m = hemisphere(12);
+  const double h = bbox_diagonal(m) / 10;
+  junctions::RecombineOptions o;
+  o.target_edge_length = h;
+  const auto loops = junctions::boundary_loops(m);
+  const auto smoothed = junctions::recombine_junction(m, loops, o);
+  o.smoothing_iterations = 0;
+  const auto raw = junctions::recombine_junction(m, loops, o);
+  ASSERT_EQ(smoothed.failure, "");
+  ASSERT_EQ(raw.failure, "");
+  const double a = mesh::report(mesh::to_soup(smoothed.mesh), nullptr, {false}).angle_deviation_mean;
+  const double b = mesh::report(mesh::to_soup(raw.mesh), nullptr, {false}).angle_deviation_mean;
+  std::printf("[ junctions ] recombined hemisphere: angle deviation %.2f° smoothed, %.2f° not\n",
+              a, b);
+  EXPECT_LT(a, b - 2);
+}
+
+TEST(Recombine, RejectsBadInput) {
+  const TriMesh m = hemisphere(6);
+  const auto loops = junctions::boundary_loops(m);
+  junctions::RecombineOptions o;
+  EXPECT_THROW(junctions::recombine_junction(m, loops, o), InvalidInput) << "h = 0";
+  o.target_edge_length = 0.3;
+  EXPECT_THROW(junctions::recombine_junction(m, {}, o), InvalidInput) << "loop count";
+  auto bad = o;
+  bad.coarse_scale = 0.5;
+  EXPECT_THROW(junctions::recombine_junction(m, loops, bad), InvalidInput) << "coarse_scale";
+  bad = o;
+  bad.smoothing_iterations = -1;
+  EXPECT_THROW(junctions::recombine_junction(m, loops, bad), InvalidInput) << "smoothing";
+  bad = o;
+  bad.max_pair_deviation = 91;
+  EXPECT_THROW(junctions::recombine_junction(m, loops, bad), InvalidInput) << "pair deviation";
+  bad = o;
+  bad.valence_weight = -1;
+  EXPECT_THROW(junctions::recombine_junction(m, loops, bad), InvalidInput) << "valence weight";
+  EXPECT_NO_THROW(junctions::recombine_junction(m, loops, o));
 }
 
 }  // namespace

@@ -195,9 +195,9 @@ TEST(PipelineTest, ASurfaceFileEntersAtConditioning) {
 // Junctions by MIQ (stage 7) hand their boundary vertices to the tubes (stage 8): the assembled
 // mesh is closed with no T-junction, and the junctions are quads.
 TEST(PipelineTest, MiqJunctionsMeetTheTubesInOneClosedQuadDominantMesh) {
-  pipeline::Params p;  // the defaults: junction_mesher=miq, junction_fallback=triangles
+  pipeline::Params p;  // the defaults: junction_mesher=miq, junction_fallback=quads
   EXPECT_EQ(p.junction_mesher, pipeline::JunctionMesher::kMiq);
-  EXPECT_EQ(p.junction_fallback, pipeline::JunctionFallback::kTriangles);
+  EXPECT_EQ(p.junction_fallback, pipeline::JunctionFallback::kQuads);
   const auto r = pipeline::run(phantom_input(), p);
   ASSERT_TRUE(r.mesh);
   const auto& result = r.report["result"];
@@ -261,13 +261,13 @@ INSTANTIATE_TEST_SUITE_P(Presets, MiqOnPreset,
                                            phantom::Preset::kKissing, phantom::Preset::kTortuous,
                                            phantom::Preset::kStenosis));
 
-// junction_fallback=fail: a patch MIQ does not mesh fails the job with a typed error naming it and
-// why.
+// The three fallbacks for patches MIQ does not mesh (here: every patch over junction_max_faces):
+// recombined into quads (the default), kept as triangles, or the job fails with a typed error
+// naming the junction and why.
 TEST(PipelineTest, JunctionFallbackFailNamesTheJunctionItCannotMesh) {
-  // Patches over junction_max_faces are junctions the mesher does not take: with the default
-  // fallback they keep their triangles and are named with the reason; with "fail" the job fails.
   pipeline::Params p;
   pipeline::apply(p, "junction_max_faces", "300");
+  pipeline::apply(p, "junction_fallback", "triangles");
   pipeline::RunOptions o;
   o.until = "junctions";
   const auto lenient = pipeline::run(phantom_input(), p, o);
@@ -275,6 +275,7 @@ TEST(PipelineTest, JunctionFallbackFailNamesTheJunctionItCannotMesh) {
   ASSERT_FALSE(kept.empty()) << "the tree phantom has junction patches over 300 faces";
   const std::string reason = kept[0]["reason"];
   EXPECT_NE(reason.find("junction_max_faces"), std::string::npos) << reason;
+  EXPECT_EQ(lenient.stages.back().stats["recombined"], 0);
   pipeline::apply(p, "junction_fallback", "fail");
   try {
     pipeline::run(phantom_input(), p, o);
@@ -282,8 +283,46 @@ TEST(PipelineTest, JunctionFallbackFailNamesTheJunctionItCannotMesh) {
   } catch (const InternalError& e) {
     const std::string what = e.what();
     EXPECT_NE(what.find("junction segment"), std::string::npos) << what;
-    EXPECT_NE(what.find("junction_fallback=triangles"), std::string::npos) << what;
+    EXPECT_NE(what.find("junction_fallback=quads"), std::string::npos) << what;
+    EXPECT_NE(what.find("=triangles"), std::string::npos) << what;
   }
+}
+
+// junction_fallback=quads (the default) with every patch over junction_max_faces: all junctions
+// and caps recombined (junctions/recombine.h), the whole mesh still closed, genus 0, without
+// inverted or crossing faces and at least 95 % quads; the patches named with MIQ's reason.
+// recombine_max_faces below the patches keeps them as triangles instead.
+TEST(PipelineTest, RecombinedJunctionsGiveAClosedQuadMesh) {
+  pipeline::Params p;
+  pipeline::apply(p, "junction_max_faces", "100");
+  const auto r = pipeline::run(phantom_input(), p);
+  const auto& result = r.report["result"];
+  EXPECT_EQ(result["closed"], true);
+  EXPECT_EQ(result["manifold"], true);
+  EXPECT_EQ(result["genus"], 0);
+  EXPECT_EQ(result["inverted_faces"], 0);
+  EXPECT_EQ(result["self_intersections"], 0);
+  const auto& junctions = r.stages[6].stats;
+  EXPECT_EQ(junctions["recombined"], junctions["junctions"]) << junctions.dump();
+  EXPECT_EQ(junctions["kept_as_triangles"], 0);
+  const std::string reason = junctions["recombined_junctions"][0]["reason"];
+  EXPECT_NE(reason.find("junction_max_faces"), std::string::npos) << reason;
+  std::printf("recombined: quad ratio %.3f, angle deviation %.2f, faces %d\n",
+              result["quad_ratio"].get<double>(), result["angle_deviation_mean_deg"].get<double>(),
+              result["faces"].get<int>());
+  EXPECT_GE(result["quad_ratio"].get<double>(), 0.95);
+  EXPECT_LT(result["angle_deviation_mean_deg"].get<double>(), 12.0);
+  EXPECT_EQ(r.stages[7].stats["junctions_kept_as_triangles_for_crossings"].size(), 0u);
+
+  pipeline::apply(p, "recombine_max_faces", "100");
+  pipeline::RunOptions o;
+  o.until = "junctions";
+  const auto capped = pipeline::run(phantom_input(), p, o);
+  const auto& stats = capped.stages.back().stats;
+  EXPECT_EQ(stats["recombined"], 0);
+  EXPECT_EQ(stats["kept_as_triangles"], stats["junctions"]);
+  const std::string why = stats["kept_as_triangles_junctions"][0]["reason"];
+  EXPECT_NE(why.find("recombine_max_faces"), std::string::npos) << why;
 }
 
 TEST(PipelineTest, TrianglesJunctionMesherKeepsTheConditionedTriangles) {

@@ -26,51 +26,6 @@ namespace {
 
 using Eigen::Vector3d;
 
-template <class Mesh>
-int64_t components(const Mesh& m) {
-  std::vector<int32_t> seen(m.n_vertices(), 0);
-  int64_t count = 0;
-  for (auto v0 : m.vertices()) {
-    if (seen[size_t(v0.idx())]) continue;
-    ++count;
-    std::deque<OpenMesh::VertexHandle> queue{v0};
-    seen[size_t(v0.idx())] = 1;
-    while (!queue.empty()) {
-      const auto v = queue.front();
-      queue.pop_front();
-      for (auto w : m.vv_range(v))
-        if (!seen[size_t(w.idx())]) {
-          seen[size_t(w.idx())] = 1;
-          queue.push_back(w);
-        }
-    }
-  }
-  return count;
-}
-
-template <class Mesh>
-int64_t euler(const Mesh& m) {
-  return int64_t(m.n_vertices()) - int64_t(m.n_edges()) + int64_t(m.n_faces());
-}
-
-template <class Mesh>
-std::vector<std::vector<int32_t>> loops_of(const Mesh& m) {
-  std::vector<char> seen(m.n_halfedges(), 0);
-  std::vector<std::vector<int32_t>> out;
-  for (auto h0 : m.halfedges()) {
-    if (!m.is_boundary(h0) || seen[size_t(h0.idx())]) continue;
-    std::vector<int32_t> loop;
-    for (auto h = h0; !seen[size_t(h.idx())]; h = m.next_halfedge_handle(h)) {
-      seen[size_t(h.idx())] = 1;
-      loop.push_back(m.from_vertex_handle(h).idx());
-    }
-    std::rotate(loop.begin(), std::min_element(loop.begin(), loop.end()), loop.end());
-    out.push_back(std::move(loop));
-  }
-  std::sort(out.begin(), out.end());
-  return out;
-}
-
 void check_input(const TriMesh& patch, const std::vector<std::vector<int32_t>>& loops,
                  const JunctionOptions& options) {
   const double h = options.target_edge_length;
@@ -97,6 +52,13 @@ void check_input(const TriMesh& patch, const std::vector<std::vector<int32_t>>& 
     throw InvalidInput("junctions", "second_retry_max_faces " +
                                         std::to_string(options.second_retry_max_faces) +
                                         " is negative");
+  check_patch(patch, loops);
+}
+
+}  // namespace
+
+// patch_internal.h.
+void check_patch(const TriMesh& patch, const std::vector<std::vector<int32_t>>& loops) {
   if (patch.n_faces() == 0) throw InvalidInput("junctions", "the junction patch has no faces");
   for (auto v : patch.vertices())
     if (!patch.is_manifold(v))
@@ -150,6 +112,55 @@ void check_input(const TriMesh& patch, const std::vector<std::vector<int32_t>>& 
     throw InvalidInput("junctions", "the loops have " + std::to_string(given) +
                                         " edges, the patch boundary " + std::to_string(boundary));
 }
+
+// patch_internal.h.
+std::string quad_patch_failure(const PolyMesh& m, const std::vector<std::vector<int32_t>>& boundary,
+                               int64_t k, int64_t other_faces, int64_t inverted_faces) {
+  if (m.n_faces() == 0) return "the quad mesh is empty (h too large for the patch?)";
+  for (auto v : m.vertices())
+    if (!m.is_manifold(v)) return "the quad mesh is not manifold at vertex " + std::to_string(v.idx());
+  if (const int64_t c = components(m); c != 1)
+    return "the quad mesh has " + std::to_string(c) + " components, not 1";
+  if (const auto loops = loops_of(m); int64_t(loops.size()) != k)
+    return "the quad mesh has " + std::to_string(loops.size()) + " boundary loops, the patch " +
+           std::to_string(k);
+  if (euler(m) != 2 - k)
+    return "the quad mesh has Euler characteristic " + std::to_string(euler(m)) +
+           ", expected 2 − k = " + std::to_string(2 - k);
+  if (other_faces > 0) return std::to_string(other_faces) + " faces are not quads";
+  if (inverted_faces > 0)
+    return std::to_string(inverted_faces) +
+           " faces are inverted (scaled Jacobian ≤ 0 against the patch normal)";
+  // A concave quad passes the test against the patch normal; the final mesh's report (a corner
+  // with scaled Jacobian ≤ 0 against the quad's own Newell normal) would reject it.
+  if (const auto concave = mesh::report(mesh::to_soup(m), nullptr, {false}).inverted_faces;
+      concave > 0)
+    return std::to_string(concave) + " quads are concave or inverted (a corner's scaled "
+           "Jacobian ≤ 0 against the quad's normal)";
+  size_t mesh_boundary = 0, listed = 0;
+  for (auto h : m.halfedges()) mesh_boundary += m.is_boundary(h);
+  for (const auto& b : boundary) listed += b.size();
+  if (mesh_boundary != listed)
+    return "the quad mesh has " + std::to_string(mesh_boundary) + " boundary edges but " +
+           std::to_string(listed) + " vertices on the interfaces";
+  for (size_t i = 0; i < boundary.size(); ++i) {
+    const auto& b = boundary[i];
+    if (b.size() < 3)
+      return "interface " + std::to_string(i) + " has " + std::to_string(b.size()) +
+             " quad vertices, fewer than 3";
+    for (size_t j = 0; j < b.size(); ++j) {
+      const auto he = m.find_halfedge(PolyMesh::VertexHandle(b[j]),
+                                      PolyMesh::VertexHandle(b[(j + 1) % b.size()]));
+      if (!he.is_valid() || !m.is_boundary(he))
+        return "interface " + std::to_string(i) + ": quad vertices " + std::to_string(b[j]) +
+               " and " + std::to_string(b[(j + 1) % b.size()]) +
+               " are consecutive on the loop but not a boundary edge of the quad mesh";
+    }
+  }
+  return {};
+}
+
+namespace {
 
 double point_segment_distance(const Vector3d& p, const Vector3d& a, const Vector3d& b) {
   const Vector3d e = b - a;
@@ -361,51 +372,17 @@ class Mesher {
   void validate(const QuadExtraction& q) {
     const auto& m = out_.mesh;
     const auto& s = out_.stats;
-    const int64_t k = int64_t(loops_.size());
-    if (m.n_faces() == 0) return fail("the quad mesh is empty (h too large for the patch?)");
-    for (auto v : m.vertices())
-      if (!m.is_manifold(v))
-        return fail("the quad mesh is not manifold at vertex " + std::to_string(v.idx()));
-    if (const int64_t c = components(m); c != 1)
-      return fail("the quad mesh has " + std::to_string(c) + " components, not 1");
-    const auto loops = loops_of(m);
-    if (int64_t(loops.size()) != k)
-      return fail("the quad mesh has " + std::to_string(loops.size()) +
-                  " boundary loops, the patch " + std::to_string(k));
-    if (euler(m) != 2 - k)
-      return fail("the quad mesh has Euler characteristic " + std::to_string(euler(m)) +
-                  ", expected 2 − k = " + std::to_string(2 - k));
-    if (s.other_faces > 0)
-      return fail(std::to_string(s.other_faces) + " faces are not quads (a fold of the uv map)");
-    if (s.inverted_faces > 0)
-      return fail(std::to_string(s.inverted_faces) +
-                  " faces are inverted (scaled Jacobian ≤ 0 against the patch normal)");
-    // A concave quad passes the test against the patch normal; the final mesh's report (a corner
-    // with scaled Jacobian ≤ 0 against the quad's own Newell normal) would reject it.
-    if (const auto concave = mesh::report(mesh::to_soup(m), nullptr, {false}).inverted_faces;
-        concave > 0)
-      return fail(std::to_string(concave) + " quads are concave or inverted (a corner's scaled "
-                  "Jacobian ≤ 0 against the quad's normal)");
-    size_t mesh_boundary = 0;
-    for (auto h : m.halfedges()) mesh_boundary += m.is_boundary(h);
-    if (mesh_boundary != size_t(s.boundary_vertices))
-      return fail("the quad mesh has " + std::to_string(mesh_boundary) +
-                  " boundary edges but " + std::to_string(s.boundary_vertices) +
-                  " vertices on the interfaces");
+    if (const auto why = quad_patch_failure(m, out_.boundary, int64_t(loops_.size()),
+                                            s.other_faces, s.inverted_faces);
+        !why.empty())
+      return fail(s.other_faces > 0 && why.find("not quads") != std::string::npos
+                      ? why + " (a fold of the uv map)"
+                      : why);
     const double h = options_.target_edge_length;
     for (size_t i = 0; i < out_.boundary.size(); ++i) {
       const auto& b = out_.boundary[i];
-      if (b.size() < 3)
-        return fail("interface " + std::to_string(i) + " has " + std::to_string(b.size()) +
-                    " quad vertices, fewer than 3");
       for (size_t j = 0; j < b.size(); ++j) {
-        const auto a = PolyMesh::VertexHandle(b[j]), c = PolyMesh::VertexHandle(b[(j + 1) %
-                                                                                 b.size()]);
-        const auto he = m.find_halfedge(a, c);
-        if (!he.is_valid() || !m.is_boundary(he))
-          return fail("interface " + std::to_string(i) + ": quad vertices " + std::to_string(b[j]) +
-                      " and " + std::to_string(b[(j + 1) % b.size()]) +
-                      " are consecutive on the loop but not a boundary edge of the quad mesh");
+        const auto a = PolyMesh::VertexHandle(b[j]);
         const auto hb = TriMesh::HalfedgeHandle(q.boundary_halfedge[size_t(b[j])]);
         const double d = point_segment_distance(
             to_eigen(m.point(a)), to_eigen(patch_.point(patch_.from_vertex_handle(hb))),
@@ -487,6 +464,8 @@ nlohmann::json to_json(const JunctionStats& s) {
           {"attempts", s.attempts},
           {"edge_length", s.edge_length},
           {"first_failure", s.first_failure},
+          {"mesher", s.mesher},
+          {"irregular_vertices", s.irregular_vertices},
           {"seconds", s.seconds}};
 }
 

@@ -62,6 +62,9 @@ struct JunctionStats {
                                       // mesh_junction)
   double edge_length = 0;             // mm, the quad edge length of the kept attempt
   std::string first_failure;          // why the first attempt failed (empty if it did not)
+  std::string mesher = "miq";         // "miq", or "recombined" (recombine.h, the quad fallback)
+  int64_t irregular_vertices = 0;     // interior vertices of valence ≠ 4 (set by the recombiner;
+                                      // MIQ's are its singularities)
 };
 
 struct JunctionMesh {

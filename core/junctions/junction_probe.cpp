@@ -7,6 +7,12 @@
 //   options: --dump DIR  writes each probed patch as DIR/patch-<first segment>.ply
 //            --max-faces N  skips larger patches (10000, the pipeline's junction_max_faces)
 //            --detail    prints the singularities and folded uv triangles of each patch
+//            --recombine  meshes by the quad fallback instead (recombine.h) and prints its quads'
+//                        angle deviation and irregular vertices; --coarse X, --smooth N and
+//                        --pair D, --valence W set its coarse_scale, smoothing_iterations,
+//                        max_pair_deviation, valence_weight
+//            --write DIR  writes each result mesh as DIR/quads-<first segment>.ply
+//            -v          debug log (the recombination's steps and times)
 //
 // A patch is an edge-connected component of the non-tube faces (junction and endpoint segments
 // joined across the interfaces between them, as the pipeline's stage 7 builds them), its faces in
@@ -17,10 +23,15 @@
 #include "angiomesh/junctions/parametrisation.h"
 #include "angiomesh/junctions/patch_internal.h"
 #include "angiomesh/junctions/junction_mesher.h"
+#include "angiomesh/junctions/recombine.h"
 #include "angiomesh/mesh/io.h"
 #include "angiomesh/mesh/report.h"
 
+#include <spdlog/spdlog.h>
+
 #include <algorithm>
+#include <cctype>
+#include <optional>
 #include <cstdlib>
 #include <cstdio>
 #include <deque>
@@ -233,6 +244,32 @@ int main(int argc, char** argv) {
     details = true;
     args.erase(it);
   }
+  if (const auto it = std::find(args.begin(), args.end(), "-v"); it != args.end()) {
+    spdlog::set_level(spdlog::level::debug);
+    args.erase(it);
+  }
+  std::optional<junctions::RecombineOptions> recombine;
+  if (const auto it = std::find(args.begin(), args.end(), "--recombine"); it != args.end()) {
+    recombine.emplace();
+    args.erase(it);
+  }
+  for (const char* option : {"--coarse", "--smooth", "--pair", "--valence"})
+    for (size_t i = 0; i + 1 < args.size(); ++i)
+      if (args[i] == option && recombine) {
+        if (args[i] == "--coarse") recombine->coarse_scale = std::stod(args[i + 1]);
+        else if (args[i] == "--pair") recombine->max_pair_deviation = std::stod(args[i + 1]);
+        else if (args[i] == "--valence") recombine->valence_weight = std::stod(args[i + 1]);
+        else recombine->smoothing_iterations = std::stoi(args[i + 1]);
+        args.erase(args.begin() + long(i), args.begin() + long(i) + 2);
+        break;
+      }
+  std::string write;
+  for (size_t i = 0; i + 1 < args.size(); ++i)
+    if (args[i] == "--write") {
+      write = args[i + 1];
+      args.erase(args.begin() + long(i), args.begin() + long(i) + 2);
+      break;
+    }
   for (size_t i = 0; i + 1 < args.size(); ++i)
     if (args[i] == "--dump") {
       dump = args[i + 1];
@@ -258,6 +295,25 @@ int main(int argc, char** argv) {
       mesh::write(mesh::to_soup(p.mesh),
                   dump + "/patch-" + std::to_string(p.segments.empty() ? 0 : p.segments[0]) +
                       ".ply");
+    std::string segs;
+    for (int32_t s : p.segments) segs += (segs.empty() ? "" : ",") + std::to_string(s);
+    if (recombine) {
+      recombine->target_edge_length = h;
+      const auto r = junctions::recombine_junction(p.mesh, loops, *recombine);
+      const auto report = mesh::report(mesh::to_soup(r.mesh), nullptr, {false});
+      ++probed;
+      failed += !r.failure.empty();
+      total_seconds += r.stats.seconds;
+      std::printf("segments %-8s k %zu faces %6zu -> quads %6lld irregular %5lld angle dev %5.2f "
+                  "minJ %6.3f hausdorff %.3f attempts %lld %.3f s %s\n",
+                  segs.c_str(), loops.size(), p.mesh.n_faces(), (long long)r.stats.quads,
+                  (long long)r.stats.irregular_vertices, report.angle_deviation_mean,
+                  r.stats.min_scaled_jacobian, r.stats.hausdorff, (long long)r.stats.attempts,
+                  r.stats.seconds, r.failure.empty() ? "ok" : ("FAIL: " + r.failure).c_str());
+      if (!write.empty())
+        mesh::write(mesh::to_soup(r.mesh), write + "/quads-" + segs + ".ply");
+      continue;
+    }
     const auto field = junctions::cross_field(p.mesh);
     if (details) detail(p.mesh, h);
     junctions::JunctionOptions options;
@@ -282,8 +338,6 @@ int main(int argc, char** argv) {
     failed += !result.failure.empty();
     total_seconds += result.stats.seconds;
     total_param += result.stats.parametrisation_seconds;
-    std::string segs;
-    for (int32_t s : p.segments) segs += (segs.empty() ? "" : ",") + std::to_string(s);
     std::printf("segments %-8s k %zu faces %5zu sing %3zu near-boundary %2lld flipped %3lld "
                 "quads %4lld minJ %6.3f %.3f s (param %.3f) %s\n",
                 segs.c_str(), loops.size(), p.mesh.n_faces(), field.singularities.size(),

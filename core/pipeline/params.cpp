@@ -98,18 +98,26 @@ const std::map<std::string, Spec>& specs() {
           else throw InvalidInput(kStage, k + ": '" + v + "' is not one of miq|triangles");
         }}},
       {"junction_fallback",
-       {"triangles | fail: a junction MIQ cannot mesh keeps its triangles (named in the stats), or "
-        "fails the job",
+       {"quads | triangles | fail: a junction MIQ cannot mesh (or one over junction_max_faces) is "
+        "recombined into quads (paired and split triangles, keeping its triangles where that fails "
+        "too), keeps its triangles, or fails the job; the stats name each such junction",
         [](Params& p, const std::string& k, const std::string& v) {
           if (v == "fail") p.junction_fallback = JunctionFallback::kFail;
           else if (v == "triangles") p.junction_fallback = JunctionFallback::kTriangles;
-          else throw InvalidInput(kStage, k + ": '" + v + "' is not one of fail|triangles");
+          else if (v == "quads") p.junction_fallback = JunctionFallback::kQuads;
+          else throw InvalidInput(kStage, k + ": '" + v + "' is not one of quads|triangles|fail");
         }}},
       {"junction_max_faces",
        {"10000, [100, 10000000]: junction patches with more triangles are not meshed by MIQ (a "
         "junction failure, see junction_fallback)",
         [](Params& p, const std::string& k, const std::string& v) {
           p.junction_max_faces = parse_int(k, v, 100, 10000000);
+        }}},
+      {"recombine_max_faces",
+       {"50000, [0, 10000000]: under junction_fallback=quads, junction patches with more "
+        "triangles keep them instead of being recombined into quads",
+        [](Params& p, const std::string& k, const std::string& v) {
+          p.recombine_max_faces = parse_int(k, v, 0, 10000000);
         }}},
       {"anisotropy",
        {"3, [1, 10]: tube anisotropy s", [](Params& p, const std::string& k, const std::string& v) {
@@ -243,8 +251,11 @@ nlohmann::json to_json(const Params& p) {
       {"junction_radius_factor", p.junction_radius_factor},
       {"short_tube_factor", p.short_tube_factor},
       {"junction_mesher", p.junction_mesher == JunctionMesher::kMiq ? "miq" : "triangles"},
-      {"junction_fallback", p.junction_fallback == JunctionFallback::kFail ? "fail" : "triangles"},
+      {"junction_fallback", p.junction_fallback == JunctionFallback::kFail        ? "fail"
+                            : p.junction_fallback == JunctionFallback::kTriangles ? "triangles"
+                                                                                  : "quads"},
       {"junction_max_faces", p.junction_max_faces},
+      {"recombine_max_faces", p.recombine_max_faces},
       {"anisotropy", p.anisotropy},
       {"rotation_optimisation", p.rotation_optimisation},
       {"threads", p.threads},

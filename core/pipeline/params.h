@@ -17,7 +17,10 @@ struct Seed {
 };
 
 enum class JunctionMesher { kMiq, kTriangles };
-enum class JunctionFallback { kFail, kTriangles };
+// What stage 7 does with a junction MIQ cannot mesh validly (or one over junction_max_faces):
+// recombine its triangles into quads (junctions/recombine.h), keeping the triangles where that
+// fails too; keep its triangles; or fail the job.
+enum class JunctionFallback { kFail, kTriangles, kQuads };
 
 struct Params {
   std::vector<Seed> seeds;                 // empty: automatic seed (levelset/seeds.h)
@@ -30,9 +33,12 @@ struct Params {
   double short_tube_factor = 1.0;          // tubes shorter than factor x target_edge_length join
                                            // their junctions, 0..10 (0: every tube kept)
   JunctionMesher junction_mesher = JunctionMesher::kMiq;
-  JunctionFallback junction_fallback = JunctionFallback::kTriangles;
+  JunctionFallback junction_fallback = JunctionFallback::kQuads;
   int64_t junction_max_faces = 10000;      // larger junction patches are not given to MIQ (the
                                            // rounding's cost grows steeply): a junction failure
+  int64_t recombine_max_faces = 50000;     // under junction_fallback=quads, larger patches keep
+                                           // their triangles (the recombination's smoothing and
+                                           // crossing checks grow with the patch)
   double anisotropy = 3.0;                 // tube anisotropy s, 1..10
   bool rotation_optimisation = true;       // tube ring rotation (paper §2.3)
   int threads = 0;                         // 0 = all hardware threads, else 1..256

@@ -4,6 +4,7 @@
 #include "angiomesh/conditioning/conditioning.h"
 #include "angiomesh/isosurface/isosurface.h"
 #include "angiomesh/junctions/junction_mesher.h"
+#include "angiomesh/junctions/recombine.h"
 #include "angiomesh/levelset/levelset.h"
 #include "angiomesh/mesh/conform.h"
 #include "angiomesh/mesh/io.h"
@@ -389,8 +390,11 @@ std::vector<JunctionPatch> junction_patches(const segmentation::Result& seg) {
 
 // Stage 7. junction_mesher=miq: every junction patch by Mixed-Integer Quadrangulation
 // (core/junctions), in parallel; its boundary vertices become the samples of the tubes beside it.
-// A patch the mesher cannot quadrangulate validly fails the job, naming it and why, unless
-// junction_fallback=triangles keeps that patch's triangles (and its interfaces' polygons).
+// A patch the mesher cannot quadrangulate validly (or one over junction_max_faces) is, under
+// junction_fallback=quads (the default), recombined into quads (junctions/recombine.h), whose
+// boundary vertices become the samples just the same; where that fails too, or under
+// junction_fallback=triangles, the patch keeps its triangles (and its interfaces' polygons); under
+// junction_fallback=fail the job fails, naming the patch and why.
 // junction_mesher=triangles keeps every junction's and endpoint's conditioned triangles.
 nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifact) {
   const auto& seg = s.segmentation;
@@ -414,33 +418,57 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
   const auto patches = junction_patches(seg);
   junctions::JunctionOptions options;
   options.target_edge_length = s.target_edge_length;
+  junctions::RecombineOptions recombine_options;
+  recombine_options.target_edge_length = s.target_edge_length;
   std::vector<junctions::JunctionMesh> meshed(patches.size());
-  std::vector<std::exception_ptr> errors(patches.size());
+  std::vector<std::string> miq_failure(patches.size());  // why MIQ did not mesh it, if not
   std::mutex progress_mutex;
   size_t done = 0;
+  // Why MIQ's result for patch i cannot be used, or empty.
+  auto miq = [&](size_t i) -> std::string {
+    const auto patch_faces = int64_t(patches[i].mesh.n_faces());
+    if (patch_faces > s.params.junction_max_faces)
+      return "a patch of " + std::to_string(patch_faces) + " triangles is over junction_max_faces=" +
+             std::to_string(s.params.junction_max_faces);
+    try {
+      meshed[i] = junctions::mesh_junction(patches[i].mesh, patches[i].loops, options);
+    } catch (const Error& e) {
+      return e.message();
+    } catch (const std::exception& e) {
+      return e.what();
+    }
+    if (!meshed[i].failure.empty()) return meshed[i].failure;
+    // The final mesh's own test (mesh::report: a corner with scaled Jacobian <= 0 against the
+    // quad's Newell normal) also catches a concave quad, which mesh_junction's check against the
+    // patch normal lets through.
+    const auto inverted = mesh::report(mesh::to_soup(meshed[i].mesh), nullptr, {false}).inverted_faces;
+    if (inverted > 0)
+      return std::to_string(inverted) + " quads are concave or inverted (a corner's scaled "
+             "Jacobian <= 0 against the quad's normal)";
+    return {};
+  };
   auto body = [&](const tbb::blocked_range<size_t>& range) {
     for (size_t i = range.begin(); i != range.end(); ++i) {
       if (ctx.cancel.cancelled()) return;
-      const auto patch_faces = int64_t(patches[i].mesh.n_faces());
-      if (patch_faces > s.params.junction_max_faces) {
-        meshed[i].failure = "a patch of " + std::to_string(patch_faces) +
-                            " triangles is over junction_max_faces=" +
-                            std::to_string(s.params.junction_max_faces);
-      } else {
-        try {
-          meshed[i] = junctions::mesh_junction(patches[i].mesh, patches[i].loops, options);
-          // The final mesh's own test (mesh::report: a corner with scaled Jacobian <= 0 against
-          // the quad's Newell normal) also catches a concave quad, which mesh_junction's
-          // check against the patch normal lets through.
-          if (meshed[i].failure.empty()) {
-            const auto inverted =
-                mesh::report(mesh::to_soup(meshed[i].mesh), nullptr, {false}).inverted_faces;
-            if (inverted > 0)
-              meshed[i].failure = std::to_string(inverted) + " quads are concave or inverted "
-                                  "(a corner's scaled Jacobian <= 0 against the quad's normal)";
+      miq_failure[i] = miq(i);
+      if (!miq_failure[i].empty()) {
+        meshed[i] = {};
+        meshed[i].failure = miq_failure[i];
+        const auto patch_faces = int64_t(patches[i].mesh.n_faces());
+        if (s.params.junction_fallback == JunctionFallback::kQuads &&
+            patch_faces > s.params.recombine_max_faces) {
+          meshed[i].failure += "; not recombined into quads: over recombine_max_faces=" +
+                               std::to_string(s.params.recombine_max_faces);
+        } else if (s.params.junction_fallback == JunctionFallback::kQuads) {
+          try {
+            meshed[i] = junctions::recombine_junction(patches[i].mesh, patches[i].loops,
+                                                      recombine_options);
+            if (!meshed[i].failure.empty())
+              meshed[i].failure = miq_failure[i] + "; recombined quads: " + meshed[i].failure;
+          } catch (const Error& e) {
+            meshed[i].failure = miq_failure[i] + "; recombined quads: " + e.message();
           }
-        } catch (...) {
-          errors[i] = std::current_exception();
+          meshed[i].stats.first_failure = miq_failure[i];
         }
       }
       std::lock_guard lock(progress_mutex);
@@ -459,36 +487,37 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
   const int32_t base = int32_t(seg.mesh.n_vertices());
   int64_t quads = 0, singularities = 0, merged = 0;
   double seconds = 0, hausdorff = 0;
-  nlohmann::json kept = nlohmann::json::array();
+  nlohmann::json kept = nlohmann::json::array(), recombined = nlohmann::json::array();
+  int64_t irregular = 0;  // of the recombined patches
   for (size_t i = 0; i < patches.size(); ++i) {
     const auto& patch = patches[i];
     std::string name = patch.segments.size() > 1 ? "junction segments " : "junction segment ";
     for (size_t g = 0; g < patch.segments.size(); ++g)
       name.append(g ? "+" : "").append(std::to_string(patch.segments[g]));
-    std::string failure;
-    if (errors[i]) {
-      try {
-        std::rethrow_exception(errors[i]);
-      } catch (const Error& e) {
-        failure = e.message();
-      } catch (const std::exception& e) {
-        failure = e.what();
-      }
-    } else {
-      failure = meshed[i].failure;
-    }
+    const std::string& failure = meshed[i].failure;
     if (patch.segments.size() > 1) merged += int64_t(patch.segments.size()) - 1;
     if (!failure.empty()) {
-      if (s.params.junction_fallback != JunctionFallback::kTriangles)
+      if (s.params.junction_fallback == JunctionFallback::kFail)
         throw InternalError("junctions", name + ": " + failure +
-                                             " (--set junction_fallback=triangles keeps such a "
-                                             "junction's triangles)");
+                                             " (--set junction_fallback=quads recombines such a "
+                                             "junction's triangles into quads, =triangles keeps "
+                                             "them)");
       spdlog::warn("junctions: {}: {}; kept as triangles", name, failure);
       kept.push_back({{"segments", patch.segments}, {"reason", failure}});
       keep_triangles(s, patch.segments, faces);
       continue;
     }
     auto& jm = meshed[i];
+    if (jm.stats.mesher == "recombined") {
+      spdlog::info("junctions: {}: {}; recombined into {} quads", name, miq_failure[i],
+                   jm.stats.quads);
+      recombined.push_back({{"segments", patch.segments},
+                            {"reason", miq_failure[i]},
+                            {"quads", jm.stats.quads},
+                            {"irregular_vertices", jm.stats.irregular_vertices},
+                            {"seconds", jm.stats.seconds}});
+      irregular += jm.stats.irregular_vertices;
+    }
     const auto patch_id = int32_t(s.miq_patches.size());
     s.miq_patches.push_back({patch.segments, patch.interfaces});
     assembly::Piece piece;
@@ -543,6 +572,9 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
           {"singularities", singularities},
           {"hausdorff", hausdorff},
           {"mesher_seconds", seconds},
+          {"recombined", recombined.size()},
+          {"recombined_irregular_vertices", irregular},
+          {"recombined_junctions", recombined},
           {"kept_as_triangles", kept.size()},
           {"kept_as_triangles_junctions", kept}};
 }
@@ -719,7 +751,7 @@ nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<i
         s.pieces.push_back(triangles_tube_piece(seg, segment_of[t], in, maps[t], sample_ids[t],
                                                 conformed[t]));
       } catch (const InternalError& e) {
-        if (s.params.junction_fallback != JunctionFallback::kTriangles) throw;
+        if (s.params.junction_fallback == JunctionFallback::kFail) throw;
         spdlog::warn("{}; its MIQ neighbours keep their triangles", e.message());
         const auto& interfaces = seg.segments[size_t(segment_of[t])].interfaces;
         for (int side = 0; side < 2; ++side)
@@ -862,7 +894,7 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
         if (s.params.anisotropy > 1 && isotropic_tubes.insert(t).second) continue;
         crossing_tubes.insert(t);
       }
-      if (s.params.junction_fallback == JunctionFallback::kTriangles)
+      if (s.params.junction_fallback != JunctionFallback::kFail)
         demote.assign(c.patches.begin(), c.patches.end());
       crossing_demotion = !demote.empty();
       const bool changed = crossing_tubes.size() + isotropic_tubes.size() != before;

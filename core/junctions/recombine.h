@@ -1,0 +1,56 @@
+#pragma once
+// Stage 7's quad fallback for a junction patch that MIQ cannot quadrangulate validly, or that is
+// too large for it (junction_fallback=quads): triangles paired into quads, then split once, in the
+// manner of gmsh's Blossom-quad full-quad recombination (Remacle et al., "Blossom-Quad: a
+// non-uniform quadrilateral mesh generator using a minimum-cost perfect-matching algorithm", 2012):
+//
+//   1. coarse triangles: the patch remeshed isotropically at about 2h (CGAL, Botsch & Kobbelt),
+//      its boundary split and collapsed along the interface polylines (never moved off them);
+//   2. pairing: adjacent triangles joined into a quad across the edges where the quad comes
+//      closest to a square, best first (greedy, ties by edge index); a pair whose quad would be
+//      concave, have a corner outside [45°, 135°] or fold by more than 60° is never made;
+//   3. one split as in Catmull–Clark: every quad into 4 quads, every triangle left unpaired into
+//      3, so the result has only quads at edge length about h. New interior points lie on the
+//      patch (its closest point on the side the coarse face faces); new boundary points halve the
+//      interface polyline between their two neighbours by arc length, so they lie on it;
+//   4. damped Laplacian smoothing of the interior vertices, each projected back onto the patch.
+//
+// The quads follow no cross field: every coarse vertex of valence ≠ 4 and every centre of an
+// unpaired triangle is an irregular vertex, and the quad edges follow no principal direction.
+// MIQ stays the method (paper §2.3); this keeps a junction it cannot mesh a quad patch rather
+// than a triangle one. The result passes the same validity checks as mesh_junction's (all quads,
+// no inverted or concave quad, k boundary loops with ≥ 3 vertices on the interface polylines,
+// χ = 2 − k) or comes back with `failure` set. Where the coarse length leaves an interface with
+// fewer than 6 coarse edges (a thin vessel), the coarse length is shortened to give it 6, down to
+// h; if the checks fail at the chosen length, once more at h (quads of h/2).
+//
+// Deterministic and thread-safe: patches can be recombined concurrently.
+#include "angiomesh/junctions/junction_mesher.h"
+#include "angiomesh/mesh/mesh.h"
+
+#include <cstdint>
+#include <vector>
+
+namespace angiomesh::junctions {
+
+struct RecombineOptions {
+  double target_edge_length = 0;  // h: the quad edge length in mm, > 0
+  double coarse_scale = 2;        // the coarse triangles' edge length as a multiple of h, [1, 4]
+  int remeshing_iterations = 3;   // of the coarse isotropic remeshing, [1, 20]
+  double max_pair_deviation = 45;  // degrees: two triangles pair only if every corner of their
+                                   // quad is within this of 90°, [0, 90]
+  double valence_weight = 0.5;    // how much the pairing prefers regular coarse valences over
+                                  // square quads (see pair_triangles), [0, 10]
+  int smoothing_iterations = 20;  // square-fitting steps after the split, [0, 100]
+};
+
+// `loops` as for mesh_junction: the patch's boundary loops, each in the direction of its boundary
+// halfedges. Throws InvalidInput for invalid options or a patch mesh_junction would refuse.
+// The stats: faces, quads, vertices, boundary_vertices, irregular_vertices, inverted_faces,
+// min_scaled_jacobian, hausdorff, seconds, attempts, edge_length (the coarse length / 2),
+// mesher "recombined".
+JunctionMesh recombine_junction(const TriMesh& patch,
+                                const std::vector<std::vector<int32_t>>& loops,
+                                const RecombineOptions& options);
+
+}  // namespace angiomesh::junctions
