@@ -18,6 +18,7 @@
 #include <cmath>
 #include <complex>
 #include <limits>
+#include <map>
 #include <numbers>
 #include <queue>
 #include <string>
@@ -140,9 +141,11 @@ class Recombiner {
     mark("coarse remeshing");
     // CGAL's remeshing does not keep apart walls closer than a coarse edge (the conditioning
     // stage has to guard against the same): coarse triangles that cross each other give crossing
-    // quads, so such a coarse mesh is given up at once.
+    // quads. A few are left to the repair after smoothing (resolve_crossings); a coarse mesh
+    // crossing itself in more than kMaxCoarseCrossings of its faces is given up at once.
     if (out_.failure.empty() && length_ > 0)
-      if (const auto pairs = mesh::self_intersecting_pairs(coarse_soup()); !pairs.empty())
+      if (const auto pairs = mesh::self_intersecting_pairs(coarse_soup());
+          double(pairs.size()) > kMaxCoarseCrossings * double(coarse_.number_of_faces()))
         fail(std::to_string(pairs.size()) + " pairs of coarse triangles cross each other");
     if (out_.failure.empty()) locate_boundary();
     if (out_.failure.empty()) pair_triangles();
@@ -178,11 +181,27 @@ class Recombiner {
       if (coarse_.add_face(c[0], c[1], c[2]) == Coarse::null_face())
         return fail("the patch cannot be copied for remeshing (not manifold)");
     }
+    // Projection onto the patch on the side a vertex faces (as the conditioning stage does):
+    // CGAL's own projection takes the nearest point of any triangle, across a gap narrower than
+    // a relaxation step the other wall's.
+    const auto side_projection = [this](Coarse::Vertex_index v) {
+      Vector3d n = Vector3d::Zero();
+      for (auto h : CGAL::halfedges_around_target(coarse_.halfedge(v), coarse_)) {
+        if (coarse_.is_border(h)) continue;
+        const Vector3d a = point(coarse_.source(h)), b = point(coarse_.target(h)),
+                       c = point(coarse_.target(coarse_.next(h)));
+        n += (b - a).cross(c - a);
+      }
+      const Vector3d p = point(v);
+      const Vector3d q = n.squaredNorm() > 0 ? tree_.closest_point(p, &n) : tree_.closest_point(p);
+      return K::Point_3(q.x(), q.y(), q.z());
+    };
     if (length_ > 0)
       PMP::isotropic_remeshing(
           faces(coarse_), length_, coarse_,
           PMP::parameters::number_of_iterations(unsigned(options_.remeshing_iterations))
-              .protect_constraints(false));
+              .protect_constraints(false)
+              .projection_functor(side_projection));
     coarse_.collect_garbage();
     face_normal_.assign(coarse_.number_of_faces(), Vector3d::Zero());
     for (auto f : coarse_.faces()) {
@@ -576,11 +595,12 @@ class Recombiner {
     }
   }
 
-  // Where two vessels lie against each other closer than a quad's sagitta, the quads of one can
-  // cut through the other's (the conditioned triangles keep them apart at their finer spacing).
-  // The interior vertices of the crossing quads step inwards (against their normal) by
-  // kCrossingStep·h per round, which opens the gap between the two walls; a step that would fold
-  // a quad is not made. A crossing left after kCrossingRounds fails the patch.
+  // Where two walls lie closer than a quad's sagitta (vessels against each other, a flattened
+  // vessel, a thin tip), the quads of one can cut through the other's (the conditioned triangles
+  // keep them apart at their finer spacing). The interior vertices of the crossing quads go back
+  // to their positions before smoothing, then step away from the quad they cross by
+  // kCrossingStep·h per round; a step that would fold a quad (a corner's scaled Jacobian below
+  // kMinRepairJacobian) is not made. A crossing left after kCrossingRounds fails the patch.
   void resolve_crossings() {
     auto& m = out_.mesh;
     const double step = kCrossingStep * options_.target_edge_length;
@@ -593,18 +613,32 @@ class Recombiner {
       if (round == kCrossingRounds)
         return fail(std::to_string(pairs.size()) + " pairs of quads cross each other (vessels "
                     "closer than the quads' sagitta)");
-      std::vector<PolyMesh::VertexHandle> moving;
+      // Each vertex of a crossing quad steps away from the quad it crosses: backwards (against
+      // its normal) when that quad lies in front of its own, forwards when behind (two walls of
+      // a flattened vessel).
+      std::map<int32_t, Vector3d> away;  // per vertex: the sum of its directions
       for (const auto& [a, b] : pairs)
-        for (const int32_t f : {a, b})
-          for (auto v : m.fv_range(PolyMesh::FaceHandle(f)))
-            if (!boundary_[size_t(v.idx())]) moving.push_back(v);
-      std::sort(moving.begin(), moving.end());
-      moving.erase(std::unique(moving.begin(), moving.end()), moving.end());
-      // First back to where the split put them (smoothing can slide a quad across a gap),
-      // then inwards.
-      for (auto v : moving)
-        try_move(v, round == 0 ? rest_[size_t(v.idx())]
-                               : Vector3d(to_eigen(m.point(v)) - step * normal_[size_t(v.idx())]));
+        for (const auto [f, g] : {std::pair{a, b}, std::pair{b, a}}) {
+          const auto fh = PolyMesh::FaceHandle(f), gh = PolyMesh::FaceHandle(g);
+          const Vector3d ahead = centroid(gh) - centroid(fh);
+          const double side = ahead.dot(fine_face_normal_[size_t(f)]) > 0 ? -1.0 : 1.0;
+          for (auto v : m.fv_range(fh))
+            if (!boundary_[size_t(v.idx())]) {
+              auto [it, fresh] = away.try_emplace(v.idx(), Vector3d::Zero());
+              it->second += side * normal_[size_t(v.idx())];
+            }
+        }
+      std::vector<PolyMesh::VertexHandle> moving;
+      for (const auto& [v, d] : away) {
+        const auto vh = PolyMesh::VertexHandle(v);
+        moving.push_back(vh);
+        // First back to where the split put them (smoothing can slide a quad across a gap),
+        // then away from the other quad.
+        const Vector3d to = round == 0 || !(d.norm() > 0)
+                                ? rest_[size_t(v)]
+                                : Vector3d(to_eigen(m.point(vh)) + step * d.normalized());
+        try_move(vh, to, kMinRepairJacobian);
+      }
       crossing_moves_ += int64_t(moving.size());
     }
   }
@@ -662,13 +696,21 @@ class Recombiner {
     return worst;
   }
 
-  void try_move(PolyMesh::VertexHandle v, const Vector3d& to) {
+  // Moves v to `to` unless that leaves one of its quads with a corner below `floor` (and worse
+  // than before).
+  void try_move(PolyMesh::VertexHandle v, const Vector3d& to, double floor = kMinJacobian) {
     auto& m = out_.mesh;
     const auto from = m.point(v);
     const double before = min_jacobian_around(v);
     m.set_point(v, {to.x(), to.y(), to.z()});
     const double after = min_jacobian_around(v);
-    if (!(after >= kMinJacobian || after >= before)) m.set_point(v, from);
+    if (!(after >= floor || after >= before)) m.set_point(v, from);
+  }
+
+  Vector3d centroid(PolyMesh::FaceHandle f) const {
+    Vector3d c = Vector3d::Zero();
+    for (auto v : out_.mesh.fv_range(f)) c += to_eigen(out_.mesh.point(v));
+    return c / 4;
   }
 
   void check() {
@@ -691,7 +733,9 @@ class Recombiner {
   static constexpr double kMinJacobian = 0.2;      // a move may not bring a corner below this
   static constexpr int kProjectEvery = 4;
   static constexpr int kUntangleRounds = 10;
-  static constexpr int kCrossingRounds = 8;
+  static constexpr int kCrossingRounds = 12;
+  static constexpr double kMaxCoarseCrossings = 0.01;
+  static constexpr double kMinRepairJacobian = 0.05;  // the floor while undoing crossings
   static constexpr double kCrossingStep = 0.05;
   static constexpr int kAugmentDepth = 8;          // pairs an alternating path may shift          // smoothing steps per projection onto the patch
   static constexpr double kMaxFold = 60 * std::numbers::pi / 180;
@@ -747,15 +791,21 @@ JunctionMesh recombine_junction(const TriMesh& patch,
   JunctionMesh result;
   std::string failures;
   int attempt = 0;
-  // Coarse triangles at `first`, else the patch's own triangles as the coarse ones (0: no
-  // remeshing; they do not cross each other, and their quads come out h/2).
-  for (const double length : {first, 0.0}) {
+  // Coarse triangles at `first`, then (where walls closer than a coarse edge made the coarse
+  // triangles cross or the split quads fold) at ¾ of it if that is still over kMinSecond·h,
+  // else the patch's own triangles as the coarse ones (0: no remeshing; they do not cross each
+  // other, and their quads come out h/2).
+  constexpr double kMinSecond = 1.2;
+  for (const double length : {first, 0.75 * first, 0.0}) {
+    if (length > 0 && length < first && length < kMinSecond * h) continue;
     ++attempt;
     result = Recombiner(patch, loops, options, tree, length).run();
     result.stats.attempts = attempt;
     result.stats.edge_length = (length > 0 ? length : h) / 2;
     result.stats.mesher = "recombined";
     if (result.failure.empty()) break;
+    spdlog::debug("junctions: recombination of a {}-face patch at coarse length {:.3g} mm: {}",
+                  patch.n_faces(), length, result.failure);
     failures += (failures.empty() ? "" : "; ") +
                 (length > 0 ? fmt::format("at coarse length {:.3g} mm: {}", length, result.failure)
                             : "on the patch's own triangles: " + result.failure);

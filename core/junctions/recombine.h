@@ -22,7 +22,10 @@
 // no inverted or concave quad, k boundary loops with ≥ 3 vertices on the interface polylines,
 // χ = 2 − k) or comes back with `failure` set. Where the coarse length leaves an interface with
 // fewer than 6 coarse edges (a thin vessel), the coarse length is shortened to give it 6, down to
-// h; if the checks fail at the chosen length, once more at h (quads of h/2).
+// h. If the checks fail at the chosen length (coarse triangles that cross each other where walls
+// lie closer than a coarse edge, quads that still fold or cross after the repairs), once more at
+// ¾ of it while that is over 1.2h, and last on the patch's own triangles (no remeshing: quads of
+// h/2).
 //
 // Deterministic and thread-safe: patches can be recombined concurrently.
 #include "angiomesh/junctions/junction_mesher.h"
