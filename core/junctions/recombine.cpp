@@ -18,7 +18,6 @@
 #include <cmath>
 #include <complex>
 #include <limits>
-#include <map>
 #include <numbers>
 #include <queue>
 #include <string>
@@ -598,9 +597,12 @@ class Recombiner {
   // Where two walls lie closer than a quad's sagitta (vessels against each other, a flattened
   // vessel, a thin tip), the quads of one can cut through the other's (the conditioned triangles
   // keep them apart at their finer spacing). The interior vertices of the crossing quads go back
-  // to their positions before smoothing, then step away from the quad they cross by
-  // kCrossingStep·h per round; a step that would fold a quad (a corner's scaled Jacobian below
-  // kMinRepairJacobian) is not made. A crossing left after kCrossingRounds fails the patch.
+  // to their positions before smoothing, then step inwards (against their normal) by
+  // kCrossingStep·h per round, which opens a gap between vessels lying against each other; a
+  // step that would leave a corner's scaled Jacobian below kMinJacobian is not made (on the last
+  // attempt, the patch's own triangles, below kMinRepairJacobian: some crossings only yield to
+  // flatter quads; a lower floor on the coarse attempts left more crossings on aorta.mha). A
+  // crossing left after kCrossingRounds fails the patch (the next attempt is finer).
   void resolve_crossings() {
     auto& m = out_.mesh;
     const double step = kCrossingStep * options_.target_edge_length;
@@ -613,32 +615,22 @@ class Recombiner {
       if (round == kCrossingRounds)
         return fail(std::to_string(pairs.size()) + " pairs of quads cross each other (vessels "
                     "closer than the quads' sagitta)");
-      // Each vertex of a crossing quad steps away from the quad it crosses: backwards (against
-      // its normal) when that quad lies in front of its own, forwards when behind (two walls of
-      // a flattened vessel).
-      std::map<int32_t, Vector3d> away;  // per vertex: the sum of its directions
-      for (const auto& [a, b] : pairs)
-        for (const auto [f, g] : {std::pair{a, b}, std::pair{b, a}}) {
-          const auto fh = PolyMesh::FaceHandle(f), gh = PolyMesh::FaceHandle(g);
-          const Vector3d ahead = centroid(gh) - centroid(fh);
-          const double side = ahead.dot(fine_face_normal_[size_t(f)]) > 0 ? -1.0 : 1.0;
-          for (auto v : m.fv_range(fh))
-            if (!boundary_[size_t(v.idx())]) {
-              auto [it, fresh] = away.try_emplace(v.idx(), Vector3d::Zero());
-              it->second += side * normal_[size_t(v.idx())];
-            }
-        }
       std::vector<PolyMesh::VertexHandle> moving;
-      for (const auto& [v, d] : away) {
-        const auto vh = PolyMesh::VertexHandle(v);
-        moving.push_back(vh);
-        // First back to where the split put them (smoothing can slide a quad across a gap),
-        // then away from the other quad.
-        const Vector3d to = round == 0 || !(d.norm() > 0)
-                                ? rest_[size_t(v)]
-                                : Vector3d(to_eigen(m.point(vh)) + step * d.normalized());
-        try_move(vh, to, kMinRepairJacobian);
-      }
+      for (const auto& [a, b] : pairs)
+        for (const int32_t f : {a, b})
+          for (auto v : m.fv_range(PolyMesh::FaceHandle(f)))
+            if (!boundary_[size_t(v.idx())]) moving.push_back(v);
+      std::sort(moving.begin(), moving.end());
+      moving.erase(std::unique(moving.begin(), moving.end()), moving.end());
+      // First back to where the split put them (smoothing can slide a quad across a gap), then
+      // inwards. (Stepping away from the crossed quad instead — forwards where it lies behind,
+      // as in a flattened vessel — left more crossings on aorta.mha's patches: 16 and 11 pairs
+      // against 6 and 12.)
+      for (auto v : moving)
+        try_move(v,
+                 round == 0 ? rest_[size_t(v.idx())]
+                            : Vector3d(to_eigen(m.point(v)) - step * normal_[size_t(v.idx())]),
+                 length_ > 0 ? kMinJacobian : kMinRepairJacobian);
       crossing_moves_ += int64_t(moving.size());
     }
   }
@@ -707,11 +699,7 @@ class Recombiner {
     if (!(after >= floor || after >= before)) m.set_point(v, from);
   }
 
-  Vector3d centroid(PolyMesh::FaceHandle f) const {
-    Vector3d c = Vector3d::Zero();
-    for (auto v : out_.mesh.fv_range(f)) c += to_eigen(out_.mesh.point(v));
-    return c / 4;
-  }
+
 
   void check() {
     auto& m = out_.mesh;
@@ -733,9 +721,9 @@ class Recombiner {
   static constexpr double kMinJacobian = 0.2;      // a move may not bring a corner below this
   static constexpr int kProjectEvery = 4;
   static constexpr int kUntangleRounds = 10;
-  static constexpr int kCrossingRounds = 12;
+  static constexpr int kCrossingRounds = 10;
   static constexpr double kMaxCoarseCrossings = 0.01;
-  static constexpr double kMinRepairJacobian = 0.05;  // the floor while undoing crossings
+  static constexpr double kMinRepairJacobian = 0.05;  // the repair floor on the own triangles
   static constexpr double kCrossingStep = 0.05;
   static constexpr int kAugmentDepth = 8;          // pairs an alternating path may shift          // smoothing steps per projection onto the patch
   static constexpr double kMaxFold = 60 * std::numbers::pi / 180;
