@@ -6,6 +6,7 @@
 #include "angiomesh/mesh/report.h"
 #include "angiomesh/mesh/triangle_tree.h"
 #include "angiomesh/util/error.h"
+#include "angiomesh/util/huge_pages.h"
 
 #include <CGAL/Exact_predicates_inexact_constructions_kernel.h>
 #include <CGAL/Polygon_mesh_processing/compute_normal.h>
@@ -23,16 +24,19 @@
 #include <tbb/parallel_for.h>
 #include <tbb/parallel_invoke.h>
 #include <tbb/task_arena.h>
+#include <tbb/task_group.h>
 
 #include <algorithm>
 #include <array>
 #include <chrono>
 #include <cmath>
+#include <cstdint>
 #include <ctime>
 #include <iterator>
 #include <limits>
 #include <optional>
 #include <string>
+#include <unordered_set>
 #include <vector>
 
 namespace angiomesh::conditioning {
@@ -156,17 +160,22 @@ struct ClosedMeshDefects {
 ClosedMesh build_closed_mesh(const PolygonSoup& soup, ClosedMeshDefects& defects) {
   ClosedMesh m;
   const size_t nv = soup.points.size(), nh = 3 * soup.faces.size();
-  m.points = soup.points;
+  reserve_in_huge_pages(m.points, nv);
+  m.points.assign(soup.points.begin(), soup.points.end());
+  reserve_in_huge_pages(m.corner, nh);
   m.corner.resize(nh);
   for (size_t f = 0; f < soup.faces.size(); ++f)
     for (size_t c = 0; c < 3; ++c) m.corner[3 * f + c] = soup.faces[f][c];
-  std::vector<int32_t> offset(nv + 1, 0), out(nh);
+  std::vector<int32_t> offset(nv + 1, 0), out;
+  reserve_in_huge_pages(out, nh);
+  out.resize(nh);
   for (int32_t v : m.corner) ++offset[size_t(v) + 1];
   for (size_t v = 0; v < nv; ++v) offset[v + 1] += offset[v];
   {
     std::vector<int32_t> fill(offset.begin(), offset.end() - 1);
     for (size_t h = 0; h < nh; ++h) out[size_t(fill[size_t(m.corner[h])]++)] = int32_t(h);
   }
+  reserve_in_huge_pages(m.opposite, nh);
   m.opposite.assign(nh, -1);
   for (size_t h = 0; h < nh; ++h) {
     const int32_t a = m.corner[h], b = m.target(int32_t(h));
@@ -243,9 +252,13 @@ ClosedMesh build_closed_mesh(const PolygonSoup& soup, ClosedMeshDefects& defects
 void smooth_taubin(ClosedMesh& m, const Options& o, const StageContext& context,
                    const std::vector<double>* cap = nullptr) {
   const size_t n = m.points.size();
-  const std::vector<Eigen::Vector3d> start = cap ? m.points : std::vector<Eigen::Vector3d>();
+  std::vector<Eigen::Vector3d> start;
+  if (cap) {
+    reserve_in_huge_pages(start, n);
+    start = m.points;
+  }
   std::vector<int32_t> offset(n + 1, 0), neighbours;
-  neighbours.reserve(m.corner.size());
+  reserve_in_huge_pages(neighbours, m.corner.size());
   for (size_t v = 0; v < n; ++v) {
     if (m.outgoing[v] >= 0) {
       int32_t h = m.outgoing[v];
@@ -256,7 +269,9 @@ void smooth_taubin(ClosedMesh& m, const Options& o, const StageContext& context,
     }
     offset[v + 1] = int32_t(neighbours.size());
   }
-  std::vector<Eigen::Vector3d> moved(n);
+  std::vector<Eigen::Vector3d> moved;
+  reserve_in_huge_pages(moved, n);
+  moved.resize(n);
   auto step = [&](double factor) {
     tbb::parallel_for(tbb::blocked_range<size_t>(0, n, 4096), [&](const auto& range) {
       for (size_t v = range.begin(); v != range.end(); ++v) {
@@ -298,6 +313,7 @@ int64_t collapse_short_edges(ClosedMesh& m, double low, double high, int passes)
   const double low2 = low * low, high2 = high * high;
   int64_t total = 0;
   std::vector<std::pair<double, int32_t>> candidates;
+  reserve_in_huge_pages(candidates, m.corner.size() / 2);  // at most one per edge
   std::vector<int32_t> ring_a, ring_b, star;
   for (int pass = 0; pass < passes; ++pass) {
     candidates.clear();
@@ -309,7 +325,23 @@ int64_t collapse_short_edges(ClosedMesh& m, double low, double high, int passes)
     }
     std::sort(candidates.begin(), candidates.end());
     int64_t collapsed = 0;
-    for (const auto& [unused, h] : candidates) {
+    // Length order visits the mesh in random order, so most of the time goes to cache misses;
+    // the data of a candidate a few ahead is prefetched (a hint: it changes no result). Its face
+    // and corners first, its points (which need the corners) closer to their use.
+    constexpr size_t kAhead = 16;
+    for (size_t i = 0; i < candidates.size(); ++i) {
+      if (i + 2 * kAhead < candidates.size()) {
+        const int32_t f = candidates[i + 2 * kAhead].second;
+        __builtin_prefetch(&m.face_alive[size_t(f / 3)]);
+        __builtin_prefetch(&m.corner[size_t(f)]);
+        __builtin_prefetch(&m.opposite[size_t(f)]);
+      }
+      if (i + kAhead < candidates.size()) {
+        const int32_t f = candidates[i + kAhead].second;
+        __builtin_prefetch(&m.points[size_t(m.corner[size_t(f)])]);
+        __builtin_prefetch(&m.points[size_t(m.target(f))]);
+      }
+      const int32_t h = candidates[i].second;
       if (m.live_vertices <= 8) break;
       if (!m.face_alive[size_t(h / 3)]) continue;
       const int32_t a = m.corner[size_t(h)], b = m.target(h);
@@ -423,13 +455,13 @@ using FacePair = std::pair<Face, Face>;
 // The intersecting pairs of sm, each as (smaller, larger) face index, sorted: the same list for
 // any thread count. Through the mesh report's test (a grid of boxes, a floating-point filter,
 // CGAL's exact predicates), which finds the pairs CGAL's PMP::self_intersections finds on these
-// meshes (no degenerate faces) at a quarter of its time.
-std::vector<FacePair> intersecting_pairs(const SurfaceMesh& sm) {
+// meshes (no degenerate faces) at a quarter of its time. `soup` is to_soup(sm).
+std::vector<FacePair> intersecting_pairs(const SurfaceMesh& sm, const PolygonSoup& soup) {
   std::vector<Face> face_at;
   face_at.reserve(sm.number_of_faces());
   for (auto f : sm.faces()) face_at.push_back(f);  // the order of to_soup's faces
   std::vector<FacePair> pairs;
-  for (const auto& [a, b] : mesh::self_intersecting_pairs(to_soup(sm)))
+  for (const auto& [a, b] : mesh::self_intersecting_pairs(soup))
     pairs.emplace_back(face_at[size_t(a)], face_at[size_t(b)]);
   for (auto& [f, g] : pairs)
     if (g < f) std::swap(f, g);
@@ -438,7 +470,7 @@ std::vector<FacePair> intersecting_pairs(const SurfaceMesh& sm) {
 }
 
 int64_t count_self_intersections(const SurfaceMesh& sm) {
-  return int64_t(intersecting_pairs(sm).size());
+  return int64_t(intersecting_pairs(sm, to_soup(sm)).size());
 }
 
 Eigen::Vector3d to_eigen(const Point& p) { return {p.x(), p.y(), p.z()}; }
@@ -491,6 +523,7 @@ Repair repair_self_intersections(SurfaceMesh& sm, std::vector<FacePair> pairs, d
   std::vector<Eigen::Vector3d> moved;
   std::vector<Face> near;
   std::vector<Box> moved_boxes, all_boxes;
+  std::unordered_set<uint64_t> marked;  // grid cells overlapped by moved boxes, see recheck
   auto face_box = [&](Face f) {
     CGAL::Bbox_3 b;
     for (auto v : CGAL::vertices_around_face(sm.halfedge(f), sm)) b += sm.point(v).bbox();
@@ -514,8 +547,46 @@ Repair repair_self_intersections(SurfaceMesh& sm, std::vector<FacePair> pairs, d
           face_flag[size_t(f)] = 1;
           moved_boxes.push_back(face_box(f));
         }
+    // Only faces in a grid cell that a moved box overlaps can meet one: two boxes that meet share
+    // a point, and its cell is overlapped by both. This sorts a few thousand boxes per step for
+    // CGAL's box test instead of all ~300k; the faces found are the same. Cells (of the largest
+    // moved box's size, so a moved box covers at most 2 per axis) are hashed; a collision, or a
+    // face box too large to enumerate its cells, only lets one more box through to the exact test.
+    double cell = 0;
+    for (const Box& b : moved_boxes)
+      for (int k = 0; k < 3; ++k) cell = std::max(cell, b.max_coord(k) - b.min_coord(k));
+    // Calls visit(key) for the cells b overlaps until it returns true; true if it did, or if b
+    // spans more than kMaxCells cells on an axis (not enumerated).
+    constexpr int64_t kMaxCells = 4;
+    auto any_cell = [&](const Box& b, auto&& visit) {
+      int64_t lo[3], hi[3];
+      for (int k = 0; k < 3; ++k) {
+        lo[k] = int64_t(std::floor(b.min_coord(k) / cell));
+        hi[k] = int64_t(std::floor(b.max_coord(k) / cell));
+        if (hi[k] - lo[k] >= kMaxCells) return true;
+      }
+      for (int64_t i = lo[0]; i <= hi[0]; ++i)
+        for (int64_t j = lo[1]; j <= hi[1]; ++j)
+          for (int64_t k = lo[2]; k <= hi[2]; ++k)
+            if (visit(uint64_t(i & 0x1FFFFF) | uint64_t(j & 0x1FFFFF) << 21 |
+                      uint64_t(k & 0x1FFFFF) << 42))
+              return true;
+      return false;
+    };
+    marked.clear();
     all_boxes.clear();
-    for (auto f : sm.faces()) all_boxes.push_back(face_box(f));
+    if (cell > 0) {
+      for (const Box& b : moved_boxes)
+        any_cell(b, [&](uint64_t key) {
+          marked.insert(key);
+          return false;  // every cell
+        });
+      for (auto f : sm.faces()) {
+        const Box b = face_box(f);
+        if (any_cell(b, [&](uint64_t key) { return marked.count(key) > 0; }))
+          all_boxes.push_back(b);
+      }
+    }
     CGAL::box_intersection_d(moved_boxes.begin(), moved_boxes.end(), all_boxes.begin(),
                              all_boxes.end(), [&](const Box&, const Box& b) {
                                face_flag[b.info()] = 1;
@@ -641,6 +712,51 @@ Repair repair_self_intersections(SurfaceMesh& sm, std::vector<FacePair> pairs, d
 
 using mesh::TriangleTree;
 
+// The triangles of m's live faces as to_soup(to_surface_mesh(m)) lists them: faces in order, each
+// from the target of its first halfedge (corner 1, 2, 0). A tree of these is the tree of that soup
+// bit for bit (same centroids, same corner order in the closest-point arithmetic).
+std::vector<TriangleTree::Triangle> live_triangles(const ClosedMesh& m) {
+  std::vector<TriangleTree::Triangle> triangles;
+  triangles.reserve(size_t(m.live_faces));
+  for (size_t f = 0; f < m.face_alive.size(); ++f)
+    if (m.face_alive[f])
+      triangles.push_back({m.points[size_t(m.corner[3 * f + 1])],
+                           m.points[size_t(m.corner[3 * f + 2])],
+                           m.points[size_t(m.corner[3 * f])]});
+  return triangles;
+}
+
+// A triangle tree built by another worker while the caller goes on: the remeshing's projection
+// target is built while CGAL splits, collapses, flips and relaxes the first round (the first
+// projection comes after that). The tree is the same whenever it is built.
+class PendingTree {
+ public:
+  explicit PendingTree(std::vector<TriangleTree::Triangle> triangles) {
+    group_.run([this, t = std::move(triangles)] { tree_.emplace(t); });
+  }
+  PendingTree(const PendingTree&) = delete;
+  PendingTree& operator=(const PendingTree&) = delete;
+  // An exception of the build surfaced through get(), or the stage is already unwinding.
+  ~PendingTree() {
+    try {
+      group_.wait();
+    } catch (...) {
+    }
+  }
+  const TriangleTree& get() {
+    if (!ready_) {
+      group_.wait();
+      ready_ = true;
+    }
+    return *tree_;
+  }
+
+ private:
+  tbb::task_group group_;
+  std::optional<TriangleTree> tree_;
+  bool ready_ = false;
+};
+
 // The projection step of the isotropic remeshing: a vertex goes to the closest point of the
 // remeshing input among the triangles that face the same way as the vertex (its area-weighted
 // normal on the mesh being remeshed). CGAL's own projection takes the closest point of any
@@ -649,14 +765,122 @@ using mesh::TriangleTree;
 // remeshing the unsmoothed isosurface). Serial, in CGAL's vertex order: deterministic.
 struct SideProjection {
   const SurfaceMesh* mesh;
-  const TriangleTree* tree;
+  PendingTree* tree;
   Point operator()(SurfaceMesh::Vertex_index v) const {
+    const TriangleTree& t = tree->get();
     const Eigen::Vector3d p = to_eigen(mesh->point(v)), n = vertex_normal(*mesh, v);
-    const Eigen::Vector3d c = n.squaredNorm() > 0 ? tree->closest_point(p, &n)
-                                                  : tree->closest_point(p);
+    const Eigen::Vector3d c = n.squaredNorm() > 0 ? t.closest_point(p, &n) : t.closest_point(p);
     return {c.x(), c.y(), c.z()};
   }
 };
+
+using Vector = K::Vector_3;
+
+// PMP::tangential_relaxation (CGAL 5.5, Polygon_mesh_processing/tangential_relaxation.h) on a
+// closed mesh without constraints, step for step and in the same arithmetic, so the result is
+// CGAL's bit for bit; but what reads only the positions of the previous step runs in parallel:
+// the face and vertex normals (CGAL's most-visible-cone normal, three quarters of CGAL's
+// relaxation time here, which it also stores in an unordered_map) and each vertex's target, the
+// barycentre of its one-ring moved back into its tangent plane. The moves stay serial in vertex
+// order, as in CGAL: each is halved (up to 5 times, else dropped) until no face of the vertex's
+// star flips against the positions already moved (Gauss-Seidel).
+void tangential_relaxation(SurfaceMesh& sm, int steps) {
+  const size_t nv = sm.number_of_vertices() + sm.number_of_removed_vertices();
+  const size_t nf = sm.number_of_faces() + sm.number_of_removed_faces();
+  auto face_normal =
+      sm.add_property_map<Face, Vector>("f:relaxation_normal", CGAL::NULL_VECTOR).first;
+  std::vector<Point> target(nv);
+  std::vector<char> moves(nv, 0);
+  // CGAL's check_normals: the consecutive face normals around v (degenerate faces skipped) all
+  // turn by less than 90°.
+  auto star_is_unfolded = [&](Vertex v) {
+    bool first_run = true;
+    Vector prev = CGAL::NULL_VECTOR, first = CGAL::NULL_VECTOR;
+    for (auto h : CGAL::halfedges_around_target(v, sm)) {
+      if (sm.is_border(h)) continue;
+      const Vector n = PMP::compute_face_normal(sm.face(h), sm);
+      if (n == CGAL::NULL_VECTOR) continue;
+      if (first_run) {
+        first_run = false;
+        first = n;
+      } else if (CGAL::to_double(n * prev) <= 0) {
+        return false;
+      }
+      prev = n;
+    }
+    return CGAL::to_double(first * prev) > 0;
+  };
+  for (int step = 0; step < steps; ++step) {
+    tbb::parallel_for(tbb::blocked_range<size_t>(0, nf, 4096), [&](const auto& range) {
+      for (size_t i = range.begin(); i != range.end(); ++i)
+        if (!sm.is_removed(Face(uint32_t(i))))
+          face_normal[Face(uint32_t(i))] = PMP::compute_face_normal(Face(uint32_t(i)), sm);
+    });
+    tbb::parallel_for(tbb::blocked_range<size_t>(0, nv, 4096), [&](const auto& range) {
+      for (size_t i = range.begin(); i != range.end(); ++i) {
+        const Vertex v{uint32_t(i)};
+        moves[i] = !sm.is_removed(v) && sm.halfedge(v) != SurfaceMesh::null_halfedge();
+        if (!moves[i]) continue;
+        const Vector n =
+            PMP::compute_vertex_normal(v, sm, PMP::parameters::face_normal_map(face_normal));
+        const Point& p = sm.point(v);
+        Vector move = CGAL::NULL_VECTOR;
+        unsigned star = 0;
+        for (auto h : CGAL::halfedges_around_target(v, sm)) {
+          move = move + Vector(p, sm.point(sm.source(h)));
+          ++star;
+        }
+        move = (1. / static_cast<double>(star)) * move;
+        const Point q = p + move;
+        target[i] = q + (n * Vector(q, p)) * n;
+      }
+    });
+    for (size_t i = 0; i < nv; ++i) {
+      if (!moves[i]) continue;
+      const Vertex v{uint32_t(i)};
+      const Point initial = sm.point(v);
+      const Vector move(initial, target[i]);
+      sm.point(v) = target[i];
+      double fraction = 1.;
+      while (fraction > 0.03 && !star_is_unfolded(v)) {
+        fraction = 0.5 * fraction;
+        sm.point(v) = initial + fraction * move;
+      }
+      if (fraction <= 0.02) sm.point(v) = initial;
+    }
+  }
+  sm.remove_property_map(face_normal);
+}
+
+// Isotropic remeshing [18] of sm to `target` (mm) in `rounds` rounds: CGAL's split / collapse /
+// flip (PMP::isotropic_remeshing, one iteration without relaxation or projection per call; the
+// calls keep no state between them, so this is CGAL's loop), then the tangential relaxation above
+// and the side-aware projection onto `projection`'s surface, in CGAL's vertex order.
+void isotropic_remeshing(SurfaceMesh& sm, double target, int rounds, int relaxation_steps,
+                         const SideProjection& projection) {
+  for (int round = 0; round < rounds; ++round) {
+    const auto start = Clock::now();
+    // A projection functor, although unused (do_project false), keeps CGAL from building its own
+    // AABB tree of the input.
+    PMP::isotropic_remeshing(faces(sm), target, sm,
+                             PMP::parameters::number_of_iterations(1)
+                                 .number_of_relaxation_steps(0)
+                                 .protect_constraints(false)
+                                 .do_project(false)
+                                 .projection_functor(projection));
+    const auto relaxation = Clock::now();
+    tangential_relaxation(sm, relaxation_steps);
+    const auto projecting = Clock::now();
+    for (Vertex v : sm.vertices())
+      if (sm.halfedge(v) != SurfaceMesh::null_halfedge()) sm.point(v) = projection(v);
+    spdlog::debug(
+        "conditioning: remeshing round {}: split/collapse/flip {:.2f} s, relaxation "
+        "{:.2f} s, projection {:.2f} s ({} faces)",
+        round + 1, std::chrono::duration<double>(relaxation - start).count(),
+        std::chrono::duration<double>(projecting - relaxation).count(), since(projecting),
+        sm.number_of_faces());
+  }
+}
 
 // Signed volume enclosed by the live faces of m (positive: normals point outward).
 double enclosed_volume(const ClosedMesh& m) {
@@ -676,7 +900,9 @@ double enclosed_volume(const ClosedMesh& m) {
 std::vector<double> vertex_clearance(const ClosedMesh& m, const TriangleTree& tree, double t_max,
                                      double outward) {
   const size_t n = m.points.size();
-  std::vector<Eigen::Vector3d> normal(n, Eigen::Vector3d::Zero());
+  std::vector<Eigen::Vector3d> normal;
+  reserve_in_huge_pages(normal, n);
+  normal.assign(n, Eigen::Vector3d::Zero());
   for (size_t f = 0; f < m.face_alive.size(); ++f) {
     if (!m.face_alive[f]) continue;
     const int32_t* v = &m.corner[3 * f];
@@ -708,13 +934,10 @@ struct Distances {
   double to_max = 0, to_mean = 0, from_max = 0;
 };
 
-// `in_tree`: the input's tree when already built (for the clearances), else built here.
+// `in_tree`: the tree of `in`. The two directions run side by side, the one from the input with
+// the output's tree it builds.
 Distances sampled_distances(const PolygonSoup& out, const PolygonSoup& in,
-                            const TriangleTree* in_tree_built) {
-  std::optional<TriangleTree> out_tree, in_tree_own;
-  if (in_tree_built) out_tree.emplace(out);
-  else tbb::parallel_invoke([&] { out_tree.emplace(out); }, [&] { in_tree_own.emplace(in); });
-  const TriangleTree* in_tree = in_tree_built ? in_tree_built : &*in_tree_own;
+                            const TriangleTree& in_tree) {
   struct Partial {
     double max = 0, weighted = 0, weight = 0;
   };
@@ -743,15 +966,23 @@ Distances sampled_distances(const PolygonSoup& out, const PolygonSoup& in,
     return all;
   };
   const size_t nv = out.points.size();
-  const Partial to = measure(*in_tree, nv + out.faces.size(), [&](size_t i) {
-    if (i < nv) return std::pair{out.points[i], 0.0};
-    const auto& f = out.faces[i - nv];
-    const auto &a = out.points[size_t(f[0])], &b = out.points[size_t(f[1])],
-               &c = out.points[size_t(f[2])];
-    return std::pair{Eigen::Vector3d((a + b + c) / 3), 0.5 * (b - a).cross(c - a).norm()};
-  });
-  const Partial from = measure(*out_tree, in.points.size(),
-                               [&](size_t i) { return std::pair{in.points[i], 0.0}; });
+  Partial to, from;
+  tbb::parallel_invoke(
+      [&] {
+        to = measure(in_tree, nv + out.faces.size(), [&](size_t i) {
+          if (i < nv) return std::pair{out.points[i], 0.0};
+          const auto& f = out.faces[i - nv];
+          const auto &a = out.points[size_t(f[0])], &b = out.points[size_t(f[1])],
+                     &c = out.points[size_t(f[2])];
+          return std::pair{Eigen::Vector3d((a + b + c) / 3), 0.5 * (b - a).cross(c - a).norm()};
+        });
+      },
+      [&] {
+        const TriangleTree out_tree(out);
+        from = measure(out_tree, in.points.size(), [&](size_t i) {
+          return std::pair{in.points[i], 0.0};
+        });
+      });
   return {to.max, to.weight > 0 ? to.weighted / to.weight : 0, from.max};
 }
 
@@ -828,8 +1059,13 @@ bool is_triangle_soup_without_unused_points(const PolygonSoup& soup) {
 Result run_in_arena(const PolygonSoup& surface, const Options& options,
                     const StageContext& context) {
   const auto start = Clock::now();
-  std::vector<std::pair<const char*, double>> cpu{{"start", cpu_seconds()}};
-  auto cpu_mark = [&](const char* step) { cpu.emplace_back(step, cpu_seconds()); };
+  // (step, CPU s, wall s) at the end of each step, for the debug log.
+  struct Mark {
+    const char* step;
+    double cpu, wall;
+  };
+  std::vector<Mark> cpu{{"start", cpu_seconds(), 0}};
+  auto cpu_mark = [&](const char* step) { cpu.push_back({step, cpu_seconds(), since(start)}); };
   validate_options(options);
   Result result;
   Stats& s = result.stats;
@@ -840,9 +1076,13 @@ Result run_in_arena(const PolygonSoup& surface, const Options& options,
   s.vertices_in = int64_t(input.points.size());
   s.faces_in = int64_t(input.faces.size());
   // Fast path: the halfedge build proves a closed oriented manifold sphere; anything else goes
-  // through mesh::report for a message that names the defect.
+  // through mesh::report for a message that names the defect. The input's triangle tree (the
+  // clearances before smoothing, the distances at the end) is built beside it.
   ClosedMeshDefects defects;
-  ClosedMesh m = build_closed_mesh(input, defects);
+  ClosedMesh m;
+  std::optional<TriangleTree> in_tree;
+  tbb::parallel_invoke([&] { m = build_closed_mesh(input, defects); },
+                       [&] { in_tree.emplace(input); });
   if (!defects.sphere()) {
     expect_sphere(topology(input), "input surface", false);
     throw InvalidInput(kStage, "input surface is not a closed oriented 2-manifold sphere");
@@ -869,13 +1109,10 @@ Result run_in_arena(const PolygonSoup& surface, const Options& options,
   static constexpr Attempt kAttempts[] = {{true, true, "none"},
                                           {false, true, "remeshed without smoothing"},
                                           {false, false, "input kept (no smoothing, no remeshing)"}};
-  // The input's triangle tree: clearances before smoothing, distances at the end.
   const double outward = enclosed_volume(m) >= 0 ? 1.0 : -1.0;
-  std::optional<TriangleTree> in_tree;
   std::vector<double> cap;
   if (options.smoothing_iterations > 0 && options.clearance_fraction > 0) {
     const auto t = Clock::now();
-    in_tree.emplace(input);
     const double look_up = 2 * s.target_edge_length;
     cap = vertex_clearance(m, *in_tree, look_up, outward);
     for (double& c : cap) {
@@ -886,8 +1123,10 @@ Result run_in_arena(const PolygonSoup& surface, const Options& options,
     cpu_mark("clearance");
   }
   SurfaceMesh sm;
+  PolygonSoup out;  // to_soup(sm) when it has faces (sm unchanged since)
   for (size_t attempt = 0;; ++attempt) {
     const Attempt& plan = kAttempts[attempt];
+    out = PolygonSoup();  // nothing of an earlier attempt's surface
     if (attempt > 0) m = build_closed_mesh(input, defects);
     // 1. Taubin smoothing [17], each vertex within its clearance cap.
     auto t = Clock::now();
@@ -908,17 +1147,14 @@ Result run_in_arena(const PolygonSoup& surface, const Options& options,
     context.cancel.throw_if_cancelled(kStage);
     context.progress(0.2, "remeshing");
     t = Clock::now();
+    std::optional<PendingTree> surface_tree;
+    if (plan.remesh) surface_tree.emplace(live_triangles(m));
     sm = to_surface_mesh(m);
     m = ClosedMesh();
     if (plan.remesh) {
       // Projection onto the remeshing input, on the side a vertex faces (see SideProjection).
-      const TriangleTree surface_tree(to_soup(sm));
-      PMP::isotropic_remeshing(faces(sm), s.target_edge_length, sm,
-                               PMP::parameters::number_of_iterations(
-                                   unsigned(options.remeshing_iterations))
-                                   .number_of_relaxation_steps(unsigned(options.relaxation_steps))
-                                   .protect_constraints(false)
-                                   .projection_functor(SideProjection{&sm, &surface_tree}));
+      isotropic_remeshing(sm, s.target_edge_length, options.remeshing_iterations,
+                          options.relaxation_steps, SideProjection{&sm, &*surface_tree});
       sm.collect_garbage();
     }
     s.seconds_remeshing += since(t);
@@ -936,7 +1172,8 @@ Result run_in_arena(const PolygonSoup& surface, const Options& options,
     }
     // Only an output with intersecting pairs needs the input's count to compare against.
     {
-      std::vector<FacePair> pairs = intersecting_pairs(sm);
+      out = to_soup(sm);
+      std::vector<FacePair> pairs = intersecting_pairs(sm, out);
       s.self_intersections_out = int64_t(pairs.size());
       if (!pairs.empty() && options.repair_iterations > 0) {
         const auto tr = Clock::now();
@@ -949,6 +1186,7 @@ Result run_in_arena(const PolygonSoup& surface, const Options& options,
         s.repair_max_shift = r.max_shift;
         s.seconds_repair += since(tr);
         if (r.collapses > 0) sm.collect_garbage();
+        out.faces.clear();  // sm has moved on
         if (r.repaired) s.self_intersections_out = 0;
         else if (r.collapses > 0) s.self_intersections_out = count_self_intersections(sm);
         spdlog::log(r.repaired ? spdlog::level::debug : spdlog::level::warn,
@@ -971,33 +1209,47 @@ Result run_in_arena(const PolygonSoup& surface, const Options& options,
                  s.self_intersections_out, attempt == 0 ? "without smoothing" : "with the input kept");
     s.seconds_self_intersections += since(checks);
   }
-  PolygonSoup out = to_soup(sm);
-  expect_sphere(topology(out), "remeshed surface", true);
   s.seconds_self_intersections += since(checks);
-  cpu_mark("topology+self-intersections");
-  s.seconds_checks += s.seconds_self_intersections;
+  cpu_mark("self-intersections");
   context.cancel.throw_if_cancelled(kStage);
+
+  // 4. The output's topology, its distances to the input and its TriMesh, side by side (each only
+  // reads `out`); the topology is checked before anything is handed on. The three seconds
+  // overlap.
   context.progress(0.85, "distance to input");
-  const auto t = Clock::now();
-  const Distances d = sampled_distances(out, input, in_tree ? &*in_tree : nullptr);
+  if (out.faces.empty()) out = to_soup(sm);
+  mesh::Report out_topology;
+  Distances d;
+  double seconds_topology = 0;
+  tbb::parallel_invoke(
+      [&] {
+        const auto t = Clock::now();
+        out_topology = topology(out);
+        seconds_topology = since(t);
+      },
+      [&] {
+        const auto t = Clock::now();
+        d = sampled_distances(out, input, *in_tree);
+        s.seconds_distance = since(t);
+      },
+      [&] { result.mesh = mesh::to_trimesh(out); });
+  expect_sphere(out_topology, "remeshed surface", true);
+  s.seconds_self_intersections += seconds_topology;
+  s.seconds_checks += s.seconds_self_intersections + s.seconds_distance;
   s.hausdorff_to_input = d.to_max;
   s.hausdorff_from_input = d.from_max;
   s.hausdorff = std::max(d.to_max, d.from_max);
   s.mean_distance = d.to_mean;
-  s.seconds_distance = since(t);
-  cpu_mark("distance");
-  s.seconds_checks += s.seconds_distance;
-
   s.vertices_out = int64_t(out.points.size());
   s.faces_out = int64_t(out.faces.size());
   s.mean_edge_length = mean_edge_length(out);
-  result.mesh = mesh::to_trimesh(out);
   s.seconds = since(start);
-  cpu_mark("output");
+  cpu_mark("topology+distance+output");
   std::string cpu_text;
   for (size_t i = 1; i < cpu.size(); ++i)
-    cpu_text += fmt::format(" {} {:.2f}", cpu[i].first, cpu[i].second - cpu[i - 1].second);
-  spdlog::debug("conditioning: CPU seconds:{}", cpu_text);
+    cpu_text += fmt::format(" {} {:.2f}/{:.2f}", cpu[i].step, cpu[i].cpu - cpu[i - 1].cpu,
+                            cpu[i].wall - cpu[i - 1].wall);
+  spdlog::debug("conditioning: CPU/wall seconds:{}", cpu_text);
   spdlog::debug("conditioning: {} -> {} vertices, target {:.3f} mm, mean edge {:.3f} mm, "
                 "Hausdorff {:.3f} mm, {:.2f} s",
                 s.vertices_in, s.vertices_out, s.target_edge_length, s.mean_edge_length,

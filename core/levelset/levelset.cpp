@@ -1,6 +1,7 @@
 #include "angiomesh/levelset/levelset.h"
 
 #include "angiomesh/util/error.h"
+#include "angiomesh/util/huge_pages.h"
 #include "angiomesh/util/zeroed_array.h"
 
 #include <spdlog/spdlog.h>
@@ -13,8 +14,6 @@
 #include <limits>
 #include <numeric>
 #include <sstream>
-
-#include <sys/mman.h>
 
 namespace angiomesh::levelset {
 namespace {
@@ -175,17 +174,6 @@ class UnionFind {
  private:
   std::vector<int> parent_;
 };
-
-// Asks for transparent huge pages on the whole 2 MiB pages inside [data, data + bytes). The
-// volume-sized arrays are touched over most of their extent even when the front covers a few per
-// cent of the voxels (a vessel tree spans the volume), and on a virtual machine a 4 KiB page fault
-// costs microseconds: one 2 MiB fault replaces 512 of them. A no-op where THP is off.
-void advise_huge_pages(void* data, size_t bytes) {
-  constexpr uintptr_t kHuge = uintptr_t{2} << 20;
-  const uintptr_t begin = (reinterpret_cast<uintptr_t>(data) + kHuge - 1) & ~(kHuge - 1);
-  const uintptr_t end = (reinterpret_cast<uintptr_t>(data) + bytes) & ~(kHuge - 1);
-  if (end > begin) madvise(reinterpret_cast<void*>(begin), end - begin, MADV_HUGEPAGE);
-}
 
 // A volume-sized std::vector filled with `value`, on huge pages (reserve maps fresh, untouched
 // memory; the advice applies before the fill faults it in).

@@ -3,10 +3,14 @@
 
 #include "angiomesh/mesh/geometry.h"
 #include "angiomesh/util/error.h"
+#include "angiomesh/util/huge_pages.h"
 
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
 #include <tbb/parallel_invoke.h>
 
 #include <algorithm>
+#include <cstdint>
 #include <limits>
 #include <string>
 #include <utility>
@@ -35,6 +39,15 @@ int32_t subtree_nodes(int32_t n) {
   return n <= 4 ? 1 : 1 + subtree_nodes(n / 2) + subtree_nodes(n - n / 2);
 }
 
+// v.resize(n) for an empty v, in transparent huge pages (util/huge_pages.h): the tree's arrays
+// are written once right after allocation; a 1.2M-triangle tree touches ~250 MB, 0.6 s of page
+// faults, more than its build.
+template <class T>
+void resize_in_huge_pages(std::vector<T>& v, size_t n) {
+  reserve_in_huge_pages(v, n);
+  v.resize(n);
+}
+
 template <class Node>
 double box_distance(const Node& n, const Eigen::Vector3d& q) {
   return (n.lo - q).cwiseMax(q - n.hi).cwiseMax(0.0).squaredNorm();
@@ -43,18 +56,22 @@ double box_distance(const Node& n, const Eigen::Vector3d& q) {
 }  // namespace
 
 TriangleTree::TriangleTree(const PolygonSoup& soup) {
-  std::vector<Triangle> input(soup.faces.size());
-  std::vector<std::array<int32_t, 3>> corners(soup.faces.size());
-  for (size_t i = 0; i < soup.faces.size(); ++i) {
-    const auto& f = soup.faces[i];
-    if (f.size() != 3)
+  const size_t n = soup.faces.size();
+  for (size_t i = 0; i < n; ++i)
+    if (soup.faces[i].size() != 3)
       throw InvalidInput("mesh", "triangle tree: face " + std::to_string(i) + " has " +
-                                     std::to_string(f.size()) + " corners");
-    for (size_t c = 0; c < 3; ++c) {
-      input[i][c] = soup.points[size_t(f[c])];
-      corners[i][c] = f[c];
-    }
-  }
+                                     std::to_string(soup.faces[i].size()) + " corners");
+  std::vector<Triangle> input;
+  std::vector<std::array<int32_t, 3>> corners;
+  resize_in_huge_pages(input, n);
+  resize_in_huge_pages(corners, n);
+  tbb::parallel_for(tbb::blocked_range<size_t>(0, n, 8192), [&](const auto& range) {
+    for (size_t i = range.begin(); i != range.end(); ++i)
+      for (size_t c = 0; c < 3; ++c) {
+        input[i][c] = soup.points[size_t(soup.faces[i][c])];
+        corners[i][c] = soup.faces[i][c];
+      }
+  });
   build_all(input, corners);
 }
 
@@ -65,15 +82,17 @@ TriangleTree::TriangleTree(const std::vector<Triangle>& triangles) {
 void TriangleTree::build_all(const std::vector<Triangle>& input,
                              const std::vector<std::array<int32_t, 3>>& corners) {
   const size_t n = input.size();
-  items_.resize(n);
-  for (size_t i = 0; i < n; ++i) {
-    const Eigen::Vector3d c = (input[i][0] + input[i][1] + input[i][2]) / 3;
-    items_[i] = {{float(c.x()), float(c.y()), float(c.z())}, int32_t(i)};
-  }
-  nodes_.resize(n > 0 ? size_t(subtree_nodes(int32_t(n))) : 0);
-  triangles_.resize(n);
-  normals_.resize(n);
-  corners_.resize(n);
+  resize_in_huge_pages(items_, n);
+  tbb::parallel_for(tbb::blocked_range<size_t>(0, n, 8192), [&](const auto& range) {
+    for (size_t i = range.begin(); i != range.end(); ++i) {
+      const Eigen::Vector3d c = (input[i][0] + input[i][1] + input[i][2]) / 3;
+      items_[i] = {{float(c.x()), float(c.y()), float(c.z())}, int32_t(i)};
+    }
+  });
+  resize_in_huge_pages(nodes_, n > 0 ? size_t(subtree_nodes(int32_t(n))) : 0);
+  resize_in_huge_pages(triangles_, n);
+  resize_in_huge_pages(normals_, n);
+  resize_in_huge_pages(corners_, n);
   if (n > 0) build(input, corners, 0, int32_t(n), 0);
   items_ = {};
 }
