@@ -92,6 +92,9 @@ void check_options(const RecombineOptions& o) {
   if (!(o.max_pair_deviation >= 0 && o.max_pair_deviation <= 90))
     throw InvalidInput("junctions", "max_pair_deviation " + std::to_string(o.max_pair_deviation) +
                                         " is outside [0, 90] degrees");
+  if (!(o.max_hausdorff > 0))
+    throw InvalidInput("junctions", "max_hausdorff " + std::to_string(o.max_hausdorff) +
+                                        " is not positive");
   if (!(o.valence_weight >= 0 && o.valence_weight <= 10))
     throw InvalidInput("junctions", "valence_weight " + std::to_string(o.valence_weight) +
                                         " is outside [0, 10]");
@@ -520,12 +523,14 @@ class Recombiner {
       if (size_t(v.idx()) >= coarse_vertices && !boundary_[size_t(v.idx())])
         try_move(v, tree_.closest_point(to_eigen(m.point(v)), &normal_[size_t(v.idx())]));
     for (auto v : m.vertices()) rest_.push_back(to_eigen(m.point(v)));
-    for (int iteration = 0; iteration < options_.smoothing_iterations; ++iteration) {
+    // On the patch's own triangles the quads are h/2: twice the steps for the same reach
+    // (aorta.mha's 11.9k-triangle patch: 11.45° after 20 steps, 10.81° after 40).
+    const int steps = options_.smoothing_iterations * (length_ > 0 ? 1 : 2);
+    for (int iteration = 0; iteration < steps; ++iteration) {
       // Steps in the tangent plane, projected onto the patch every kProjectEvery steps and at the
       // end (the projection is most of a step's cost; a tangential step of a fraction of h leaves
       // the surface by its square).
-      const bool project = (iteration + 1) % kProjectEvery == 0 ||
-                           iteration + 1 == options_.smoothing_iterations;
+      const bool project = (iteration + 1) % kProjectEvery == 0 || iteration + 1 == steps;
       for (auto v : m.vertices()) {
         if (boundary_[size_t(v.idx())]) continue;
         Vector3d target = Vector3d::Zero();
@@ -714,8 +719,14 @@ class Recombiner {
     for (auto v : m.vertices())
       s.irregular_vertices += !m.is_boundary(v) && m.valence(v) != 4;
     fail(quad_patch_failure(m, out_.boundary, int64_t(loops_.size()), 0, s.inverted_faces));
-    if (out_.failure.empty())
-      s.hausdorff = mesh::distance(mesh::to_soup(m), mesh::to_soup(patch_)).hausdorff;
+    if (!out_.failure.empty()) return;
+    s.hausdorff = mesh::distance(mesh::to_soup(m), mesh::to_soup(patch_)).hausdorff;
+    // Coarse triangles 2h long cut off what is narrower than they are (a spike, a short stub):
+    // such a result is not kept where a finer attempt follows (the last attempt, on the patch's
+    // own triangles, keeps whatever it gets).
+    if (length_ > 0 && s.hausdorff > options_.max_hausdorff * options_.target_edge_length)
+      fail(fmt::format("the quads are {:.3g} mm from the patch, over max_hausdorff = {:g}·h",
+                       s.hausdorff, options_.max_hausdorff));
   }
 
   static constexpr double kMinJacobian = 0.2;      // a move may not bring a corner below this

@@ -23,7 +23,8 @@
 // χ = 2 − k) or comes back with `failure` set. Where the coarse length leaves an interface with
 // fewer than 6 coarse edges (a thin vessel), the coarse length is shortened to give it 6, down to
 // h. If the checks fail at the chosen length (coarse triangles that cross each other where walls
-// lie closer than a coarse edge, quads that still fold or cross after the repairs), once more at
+// lie closer than a coarse edge, quads that still fold or cross after the repairs, quads further
+// than max_hausdorff·h from the patch where the coarse triangles cut off a spike), once more at
 // ¾ of it while that is over 1.2h, and last on the patch's own triangles (no remeshing: quads of
 // h/2).
 //
@@ -44,7 +45,10 @@ struct RecombineOptions {
                                    // quad is within this of 90°, [0, 90]
   double valence_weight = 0.5;    // how much the pairing prefers regular coarse valences over
                                   // square quads (see pair_triangles), [0, 10]
-  int smoothing_iterations = 20;  // square-fitting steps after the split, [0, 100]
+  int smoothing_iterations = 20;  // square-fitting steps after the split (twice as many on the
+                                  // patch's own triangles), [0, 100]
+  double max_hausdorff = 1.5;     // a coarse attempt whose quads are further than this × h from
+                                  // the patch (two-sided) gives way to the next, finer one, > 0
 };
 
 // `loops` as for mesh_junction: the patch's boundary loops, each in the direction of its boundary
