@@ -23,6 +23,16 @@ pipeline::Input phantom_input(phantom::Preset preset = phantom::Preset::kTree) {
   return {"phantom", std::make_shared<Volume>(phantom::generate(o).volume)};
 }
 
+// The final mesh report of a whole run: closed, 2-manifold, genus 0, no inverted face, no face
+// crossing another.
+void expect_valid_final_mesh(const nlohmann::json& result) {
+  EXPECT_EQ(result["closed"], true);
+  EXPECT_EQ(result["manifold"], true);
+  EXPECT_EQ(result["genus"], 0);
+  EXPECT_EQ(result["inverted_faces"], 0);
+  EXPECT_EQ(result["self_intersections"], 0);
+}
+
 TEST(ParamsTest, RejectsUnknownKeysNamingTheValidOnes) {
   pipeline::Params p;
   try {
@@ -239,11 +249,7 @@ TEST_P(MiqOnPreset, GivesAClosedGenusZeroQuadMesh) {
   pipeline::apply(p, "junction_fallback", "triangles");
   const auto r = pipeline::run(phantom_input(GetParam()), p);
   const auto& result = r.report["result"];
-  EXPECT_EQ(result["closed"], true);
-  EXPECT_EQ(result["manifold"], true);
-  EXPECT_EQ(result["genus"], 0);
-  EXPECT_EQ(result["inverted_faces"], 0);
-  EXPECT_EQ(result["self_intersections"], 0);
+  expect_valid_final_mesh(result);
   const auto& junctions = r.stages[6].stats;
   const auto& tubes = r.stages[7].stats;
   EXPECT_EQ(tubes["irregular_vertices_off_transitions"], 0);
@@ -297,11 +303,7 @@ TEST(PipelineTest, RecombinedJunctionsGiveAClosedQuadMesh) {
   pipeline::apply(p, "junction_max_faces", "100");
   const auto r = pipeline::run(phantom_input(), p);
   const auto& result = r.report["result"];
-  EXPECT_EQ(result["closed"], true);
-  EXPECT_EQ(result["manifold"], true);
-  EXPECT_EQ(result["genus"], 0);
-  EXPECT_EQ(result["inverted_faces"], 0);
-  EXPECT_EQ(result["self_intersections"], 0);
+  expect_valid_final_mesh(result);
   const auto& junctions = r.stages[6].stats;
   EXPECT_EQ(junctions["recombined"], junctions["junctions"]) << junctions.dump();
   EXPECT_EQ(junctions["kept_as_triangles"], 0);

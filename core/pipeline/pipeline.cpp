@@ -452,8 +452,9 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
       if (ctx.cancel.cancelled()) return;
       miq_failure[i] = miq(i);
       if (!miq_failure[i].empty()) {
-        meshed[i] = {};
-        meshed[i].failure = miq_failure[i];
+        meshed[i].failure = miq_failure[i];  // MIQ's stats (its seconds) stay for the report
+        const double miq_seconds = meshed[i].stats.seconds;
+        const double miq_solve_seconds = meshed[i].stats.parametrisation_seconds;
         const auto patch_faces = int64_t(patches[i].mesh.n_faces());
         if (s.params.junction_fallback == JunctionFallback::kQuads &&
             patch_faces > s.params.recombine_max_faces) {
@@ -469,6 +470,8 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
             meshed[i].failure = miq_failure[i] + "; recombined quads: " + e.message();
           }
           meshed[i].stats.first_failure = miq_failure[i];
+          meshed[i].stats.seconds += miq_seconds;  // the patch's whole time, MIQ's try included
+          meshed[i].stats.parametrisation_seconds = miq_solve_seconds;
         }
       }
       std::lock_guard lock(progress_mutex);
