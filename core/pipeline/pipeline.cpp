@@ -897,10 +897,12 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
         if (s.params.anisotropy > 1 && isotropic_tubes.insert(t).second) continue;
         crossing_tubes.insert(t);
       }
-      if (s.params.junction_fallback != JunctionFallback::kFail)
+      const bool changed = crossing_tubes.size() + isotropic_tubes.size() != before;
+      // Junctions go back to their triangles only once the tubes have nothing left to try: a
+      // junction that crossed a tube may not cross it once the tube is meshed again.
+      if (s.params.junction_fallback != JunctionFallback::kFail && !changed)
         demote.assign(c.patches.begin(), c.patches.end());
       crossing_demotion = !demote.empty();
-      const bool changed = crossing_tubes.size() + isotropic_tubes.size() != before;
       if (!changed && demote.empty() && c.pairs > 0)
         spdlog::warn("tubes: {} crossing face pairs left between pieces that cannot fall back",
                      c.pairs);
