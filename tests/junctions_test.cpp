@@ -1395,6 +1395,61 @@ TEST(Recombine, InterfaceSamplesLieOnThePolylinesInTheLoopsDirection) {
   }
 }
 
+// A patch over coarse_max_faces (AVM's 211k-triangle nidus) is recombined on its own triangles,
+// or, with decimate_large, on them coarsened by collapses: the interfaces keep the patch's own
+// vertices (no midpoints: a tube beside it meets them as it would the triangles), one triangle
+// is left per interface edge, and nothing crosses (the split points lie on the triangles).
+TEST(Recombine, LargePatchesKeepTheirInterfaceVerticesAndCrossNothing) {
+  const auto& patches = tree_patches();
+  for (size_t i = 0; i < patches.junctions.size(); ++i) {
+    const TriMesh& m = patches.junctions[i];
+    double length = 0;
+    for (auto e : m.edges()) length += m.calc_edge_length(e);
+    const double h = length / double(m.n_edges());
+    const auto loops = junctions::boundary_loops(m);
+    int64_t own_quads = 0;
+    for (const bool decimate : {false, true}) {
+      const std::string name = "junction " + std::to_string(i) + (decimate ? " decimated" : " own");
+      junctions::RecombineOptions o;
+      o.target_edge_length = h;
+      o.coarse_max_faces = 0;
+      o.decimate_large = decimate;
+      const auto r = junctions::recombine_junction(m, loops, o);
+      ASSERT_EQ(r.failure, "") << name;
+      ASSERT_EQ(r.boundary.size(), loops.size()) << name;
+      int64_t interface_edges = 0;
+      for (size_t k = 0; k < loops.size(); ++k) {
+        ASSERT_EQ(r.boundary[k].size(), loops[k].size()) << name << ": interface " << k;
+        for (size_t j = 0; j < loops[k].size(); ++j)
+          EXPECT_LT((to_eigen_point(r.mesh.point(PolyMesh::VertexHandle(r.boundary[k][j]))) -
+                     to_eigen_point(m.point(TriMesh::VertexHandle(loops[k][j]))))
+                        .norm(),
+                    1e-9 * h)
+              << name << ": interface " << k << " sample " << j;
+        interface_edges += int64_t(loops[k].size());
+      }
+      const auto rep = mesh::report(mesh::to_soup(r.mesh), nullptr, {true});
+      EXPECT_EQ(rep.self_intersections, 0) << name;
+      EXPECT_EQ(rep.inverted_faces, 0) << name;
+      EXPECT_EQ(rep.boundary_loops, int64_t(loops.size())) << name;
+      EXPECT_EQ(rep.euler_characteristic, 2 - int64_t(loops.size())) << name;
+      EXPECT_LE(r.stats.faces - r.stats.quads, interface_edges) << name;
+      // Decimated, the interfaces keep their edges of h beside coarse triangles of 2h: on a
+      // patch this small the skewed rim dominates (19.8–23.3° here; AVM's nidus 11.7°).
+      EXPECT_LT(rep.angle_deviation_mean, decimate ? 25.0 : 15.0) << name;
+      if (decimate)
+        EXPECT_LT(r.stats.quads, own_quads) << name;
+      else
+        own_quads = r.stats.quads;
+      std::printf("[ junctions ] recombined %s: %zu triangles → %lld quads + %lld triangles, "
+                  "angle deviation %.2f°, Hausdorff %.3f h\n",
+                  name.c_str(), m.n_faces(), (long long)r.stats.quads,
+                  (long long)(r.stats.faces - r.stats.quads), rep.angle_deviation_mean,
+                  r.stats.hausdorff / h);
+    }
+  }
+}
+
 TEST(Recombine, IsDeterministic) {
   const TriMesh m = sphere_with_holes(3, four_holes(), 0.4);
   const double h = bbox_diagonal(m) / 10;

@@ -12,6 +12,10 @@
 #include <CGAL/Polygon_mesh_processing/remesh.h>
 #include <CGAL/Surface_mesh.h>
 #include <spdlog/spdlog.h>
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+#include <tbb/parallel_reduce.h>
+#include <tbb/task_arena.h>
 
 #include <algorithm>
 #include <chrono>
@@ -20,7 +24,9 @@
 #include <limits>
 #include <numbers>
 #include <queue>
+#include <span>
 #include <string>
+#include <unordered_map>
 #include <utility>
 
 namespace angiomesh::junctions {
@@ -92,6 +98,9 @@ void check_options(const RecombineOptions& o) {
   if (!(o.max_pair_deviation >= 0 && o.max_pair_deviation <= 90))
     throw InvalidInput("junctions", "max_pair_deviation " + std::to_string(o.max_pair_deviation) +
                                         " is outside [0, 90] degrees");
+  if (o.coarse_max_faces < 0)
+    throw InvalidInput("junctions", "coarse_max_faces " + std::to_string(o.coarse_max_faces) +
+                                        " is negative");
   if (!(o.max_hausdorff > 0))
     throw InvalidInput("junctions", "max_hausdorff " + std::to_string(o.max_hausdorff) +
                                         " is not positive");
@@ -122,8 +131,10 @@ double quad_deviation(const std::array<Vector3d, 4>& p, const Vector3d& n) {
 class Recombiner {
  public:
   Recombiner(const TriMesh& patch, const std::vector<std::vector<int32_t>>& loops,
-             const RecombineOptions& options, const mesh::TriangleTree& tree, double coarse_length)
-      : patch_(patch), loops_(loops), options_(options), tree_(tree), length_(coarse_length) {
+             const RecombineOptions& options, const mesh::TriangleTree& tree, double coarse_length,
+             bool decimate)
+      : patch_(patch), loops_(loops), options_(options), tree_(tree), length_(coarse_length),
+        decimate_(decimate) {
     for (const auto& loop : loops) {
       std::vector<Vector3d> points;
       for (int32_t v : loop) points.push_back(to_eigen(patch.point(OpenMesh::VertexHandle(v))));
@@ -198,7 +209,15 @@ class Recombiner {
       const Vector3d q = n.squaredNorm() > 0 ? tree_.closest_point(p, &n) : tree_.closest_point(p);
       return K::Point_3(q.x(), q.y(), q.z());
     };
-    if (length_ > 0)
+    if (length_ == 0 || decimate_) remove_flat_folds();
+    coarse_.collect_garbage();  // decimate() indexes by element
+    if (decimate_) {
+      // Its crossing tests are on a handful of triangles each: TBB's fork and join inside the
+      // mesh report's test would cost more than the test.
+      tbb::task_arena serial(1);
+      serial.execute([this] { decimate(); });
+    }
+    if (length_ > 0 && !decimate_)
       PMP::isotropic_remeshing(
           faces(coarse_), length_, coarse_,
           PMP::parameters::number_of_iterations(unsigned(options_.remeshing_iterations))
@@ -215,6 +234,257 @@ class Recombiner {
   }
 
   Vector3d point(Coarse::Vertex_index v) const { return to_vec(coarse_.point(v)); }
+
+  Vector3d area_normal(Coarse::Face_index f) const {
+    const auto h = coarse_.halfedge(f);
+    const Vector3d a = point(coarse_.source(h)), b = point(coarse_.target(h)),
+                   c = point(coarse_.target(coarse_.next(h)));
+    return (b - a).cross(c - a);
+  }
+
+  Eigen::AlignedBox3d box_of(Coarse::Face_index f) const {
+    Eigen::AlignedBox3d box;
+    for (auto v : CGAL::vertices_around_face(coarse_.halfedge(f), coarse_)) box.extend(point(v));
+    return box;
+  }
+
+  // Whether collapsing pq's source p into its target q (which stays where it is) leaves the
+  // triangles that p's other triangles become turned the same way as before and crossing no
+  // triangle of the mesh: the mesh report's exact test on them and the triangles whose boxes
+  // meet theirs (`boxes`: per coarse face).
+  bool collapse_keeps_apart(Halfedge pq, const std::vector<Eigen::AlignedBox3d>& boxes) const {
+    const auto p = coarse_.source(pq), q = coarse_.target(pq);
+    const auto gone0 = coarse_.face(pq), gone1 = coarse_.face(coarse_.opposite(pq));
+    PolygonSoup soup;
+    std::unordered_map<uint32_t, int32_t> index;
+    const auto id = [&](Coarse::Vertex_index v) {
+      const auto [at, added] = index.emplace(uint32_t(v.idx()), int32_t(soup.points.size()));
+      if (added) soup.points.push_back(point(v));
+      return at->second;
+    };
+    Eigen::AlignedBox3d box;
+    std::vector<Coarse::Face_index> star;
+    for (auto f : CGAL::faces_around_target(coarse_.opposite(pq), coarse_)) {
+      if (f == Coarse::null_face()) continue;
+      star.push_back(f);
+      if (f == gone0 || f == gone1) continue;
+      std::vector<int32_t> face;
+      std::array<Vector3d, 3> corner;
+      int k = 0;
+      for (auto v : CGAL::vertices_around_face(coarse_.halfedge(f), coarse_)) {
+        corner[size_t(k++)] = point(v == p ? q : v);
+        face.push_back(id(v == p ? q : v));
+      }
+      const Vector3d before = area_normal(f);
+      if ((corner[1] - corner[0]).cross(corner[2] - corner[0]).dot(before) <= 0) return false;
+      for (const auto& c : corner) box.extend(c);
+      soup.faces.push_back(std::move(face));
+    }
+    const size_t moved = soup.faces.size();
+    for (auto f : coarse_.faces()) {
+      if (!boxes[f.idx()].intersects(box) ||
+          std::find(star.begin(), star.end(), f) != star.end())
+        continue;
+      std::vector<int32_t> face;
+      for (auto v : CGAL::vertices_around_face(coarse_.halfedge(f), coarse_)) face.push_back(id(v));
+      soup.faces.push_back(std::move(face));
+    }
+    for (const auto& [a, b] : mesh::self_intersecting_pairs(soup))
+      if (size_t(a) < moved) return false;
+    return true;
+  }
+
+  // 1'. The patch coarsened to about length_ by edge collapses alone, for a patch too large for
+  // the remeshing to keep its walls apart (AVM's nidus: vessels lying against each other a
+  // fraction of a voxel apart; CGAL's relaxation and projection cross them): every vertex left is
+  // one of the patch's, where it was, and an edge collapses only if that keeps the topology (link
+  // condition), turns no triangle by more than kMaxTurn, makes no edge longer than kLongest ×
+  // length_ and makes no triangle cross another (the mesh report's exact test, against the
+  // triangles near it). Shortest edges first, while shorter than kShortest × length_ (Botsch and
+  // Kobbelt's bounds). Interface vertices all stay: the interfaces keep the patch's own edges
+  // (and, split without their midpoints, the tubes meet the junction at the interface's own
+  // vertices).
+  void decimate() {
+    const double shortest = kShortest * length_, longest2 = std::pow(kLongest * length_, 2);
+    const double min_turn = std::cos(kMaxTurn);
+    // Triangles by cell of a grid (cells length_ wide; a triangle in every cell its box meets);
+    // entries go stale as triangles change and are checked against the current box.
+    std::vector<Eigen::AlignedBox3d> boxes(coarse_.number_of_faces());
+    std::unordered_map<int64_t, std::vector<uint32_t>> grid;
+    const auto cells = [&](const Eigen::AlignedBox3d& box, auto&& visit) {
+      const Eigen::Array3i lo = (box.min().array() / length_).floor().cast<int>();
+      const Eigen::Array3i hi = (box.max().array() / length_).floor().cast<int>();
+      for (int x = lo.x(); x <= hi.x(); ++x)
+        for (int y = lo.y(); y <= hi.y(); ++y)
+          for (int z = lo.z(); z <= hi.z(); ++z)
+            visit((int64_t(x) * 73856093) ^ (int64_t(y) * 19349663) ^ (int64_t(z) * 83492791));
+    };
+    const auto file = [&](Coarse::Face_index f) {
+      boxes[f.idx()] = box_of(f);
+      cells(boxes[f.idx()], [&](int64_t key) { grid[key].push_back(uint32_t(f.idx())); });
+    };
+    for (auto f : coarse_.faces()) file(f);
+    std::vector<uint32_t> stamp(coarse_.number_of_faces(), 0);
+    uint32_t search = 0;
+
+    // Whether p → q (p removed, q kept where it is) passes every test but the link condition.
+    const auto acceptable = [&](Halfedge pq) {
+      const auto p = coarse_.source(pq), q = coarse_.target(pq);
+      if (CGAL::is_border(p, coarse_)) return false;
+      const auto gone0 = coarse_.face(pq), gone1 = coarse_.face(coarse_.opposite(pq));
+      PolygonSoup soup;
+      std::unordered_map<uint32_t, int32_t> index;
+      const auto id = [&](Coarse::Vertex_index v) {
+        const auto [at, added] = index.emplace(uint32_t(v.idx()), int32_t(soup.points.size()));
+        if (added) soup.points.push_back(point(v));
+        return at->second;
+      };
+      Eigen::AlignedBox3d box;
+      ++search;
+      for (auto f : CGAL::faces_around_target(coarse_.opposite(pq), coarse_)) {
+        if (f == Coarse::null_face()) continue;
+        stamp[f.idx()] = search;
+        if (f == gone0 || f == gone1) continue;
+        std::array<Vector3d, 3> c;
+        std::vector<int32_t> face;
+        int k = 0;
+        for (auto v : CGAL::vertices_around_face(coarse_.halfedge(f), coarse_)) {
+          const auto w = v == p ? q : v;
+          c[size_t(k++)] = point(w);
+          face.push_back(id(w));
+          if (v != p && (point(v) - point(q)).squaredNorm() > longest2) return false;
+        }
+        const Vector3d before = area_normal(f), after = (c[1] - c[0]).cross(c[2] - c[0]);
+        if (!(after.dot(before) > min_turn * after.norm() * before.norm())) return false;
+        for (const auto& x : c) box.extend(x);
+        soup.faces.push_back(std::move(face));
+      }
+      const size_t moved = soup.faces.size();
+      cells(box, [&](int64_t key) {
+        const auto it = grid.find(key);
+        if (it == grid.end()) return;
+        for (const uint32_t i : it->second) {
+          const Coarse::Face_index f(i);
+          if (stamp[i] == search || coarse_.is_removed(f) || !boxes[i].intersects(box)) continue;
+          stamp[i] = search;
+          std::vector<int32_t> face;
+          for (auto v : CGAL::vertices_around_face(coarse_.halfedge(f), coarse_))
+            face.push_back(id(v));
+          soup.faces.push_back(std::move(face));
+        }
+      });
+      for (const auto& [a, b] : mesh::self_intersecting_pairs(soup))
+        if (size_t(a) < moved) return false;
+      return true;
+    };
+
+    using Entry = std::pair<double, uint32_t>;  // squared length, edge
+    std::priority_queue<Entry, std::vector<Entry>, std::greater<>> queue;
+    const auto length2 = [&](Coarse::Edge_index e) {
+      const auto h = coarse_.halfedge(e);
+      return (point(coarse_.target(h)) - point(coarse_.source(h))).squaredNorm();
+    };
+    for (auto e : coarse_.edges())
+      if (const double l = length2(e); l < shortest * shortest) queue.emplace(l, uint32_t(e.idx()));
+    int64_t collapses = 0;
+    while (!queue.empty()) {
+      const auto [l, i] = queue.top();
+      queue.pop();
+      const Coarse::Edge_index e(i);
+      if (coarse_.is_removed(e) || length2(e) != l) continue;  // gone, or queued again since
+      Halfedge best;
+      for (const auto pq : {coarse_.halfedge(e), coarse_.opposite(coarse_.halfedge(e))}) {
+        if (CGAL::Euler::does_satisfy_link_condition(e, coarse_) && acceptable(pq)) {
+          best = pq;
+          break;
+        }
+      }
+      if (best == Halfedge()) continue;
+      const auto q = coarse_.target(best);
+      const auto keep = coarse_.point(q);
+      // collapse_edge removes the source of the edge's own halfedge: point the kept one at q.
+      const auto kept = CGAL::Euler::collapse_edge(e, coarse_);
+      coarse_.point(kept) = keep;
+      ++collapses;
+      for (auto f : CGAL::faces_around_target(coarse_.halfedge(kept), coarse_))
+        if (f != Coarse::null_face()) file(f);
+      for (auto h : CGAL::halfedges_around_target(coarse_.halfedge(kept), coarse_))
+        if (const double d = length2(coarse_.edge(h)); d < shortest * shortest)
+          queue.emplace(d, uint32_t(coarse_.edge(h).idx()));
+    }
+    spdlog::debug("junctions: recombination at {:.3g} mm: {} collapses, {} triangles left",
+                  length_, collapses, coarse_.number_of_faces());
+  }
+
+  // A conditioned surface can hold flat folds: the two triangles of an edge folded onto each
+  // other (normals opposite), or a triangle whose corners are collinear — zero-volume flaps that
+  // the self-intersection test passes only by rounding (AVM's nidus: 5 edges folded by more than
+  // 179°, 37 by more than 170°). Split into quads they cross, since the split's midpoints round
+  // differently. Each fold goes by collapsing the shortest edge among the vertices of its two
+  // triangles (a degenerate triangle: among its own) whose collapse keeps the topology (link
+  // condition) and moves no interface vertex (the removed end is interior), the kept end staying
+  // where it is; rounds until none is left. Only on the patch's own triangles: CGAL's remeshing
+  // of the coarse attempts makes its own.
+  void remove_flat_folds() {
+    const double folded = std::cos(kFlatFold);
+    auto flat = [&](Coarse::Face_index f) {
+      const auto h = coarse_.halfedge(f);
+      double longest = 0;
+      for (auto g : CGAL::halfedges_around_face(h, coarse_))
+        longest = std::max(longest, (point(coarse_.target(g)) - point(coarse_.source(g))).squaredNorm());
+      return area_normal(f).norm() <= kFlatArea * longest;
+    };
+    std::vector<Eigen::AlignedBox3d> boxes(coarse_.number_of_faces());
+    for (auto f : coarse_.faces()) boxes[f.idx()] = box_of(f);
+    int64_t collapsed = 0;
+    for (int round = 0; round < kFoldRounds; ++round) {
+      bool changed = false;
+      for (auto e : coarse_.edges()) {
+        if (coarse_.is_removed(e) || coarse_.is_border(e)) continue;
+        const auto h = coarse_.halfedge(e), o = coarse_.opposite(h);
+        const Vector3d n0 = area_normal(coarse_.face(h)), n1 = area_normal(coarse_.face(o));
+        std::vector<Coarse::Vertex_index> around;
+        if (n0.dot(n1) < folded * n0.norm() * n1.norm())
+          around = {coarse_.source(h), coarse_.target(h), coarse_.target(coarse_.next(h)),
+                    coarse_.target(coarse_.next(o))};
+        else if (flat(coarse_.face(h)))
+          around = {coarse_.source(h), coarse_.target(h), coarse_.target(coarse_.next(h))};
+        else
+          continue;
+        // The shortest collapsible halfedge among them, its source removed.
+        Halfedge best;
+        double shortest = std::numeric_limits<double>::infinity();
+        const auto u = coarse_.source(h), v = coarse_.target(h);
+        for (auto p : around)
+          for (auto q : around) {
+            const bool folded_edge = around.size() == 4 && ((p == u && q == v) || (p == v && q == u));
+            if (p == q || folded_edge) continue;
+            const auto [pq, exists] = CGAL::halfedge(p, q, coarse_);
+            if (!exists || CGAL::is_border(p, coarse_)) continue;
+            const double length = (point(q) - point(p)).squaredNorm();
+            if (length < shortest &&
+                CGAL::Euler::does_satisfy_link_condition(coarse_.edge(pq), coarse_) &&
+                collapse_keeps_apart(pq, boxes)) {
+              shortest = length;
+              best = pq;
+            }
+          }
+        if (best == Halfedge()) continue;
+        // collapse_edge removes the source of the edge's halfedge: make it `best`'s source.
+        const auto keep = coarse_.point(coarse_.target(best));
+        const auto kept = CGAL::Euler::collapse_edge(coarse_.edge(best), coarse_);
+        coarse_.point(kept) = keep;
+        for (auto f : CGAL::faces_around_target(coarse_.halfedge(kept), coarse_))
+          if (f != Coarse::null_face()) boxes[f.idx()] = box_of(f);
+        ++collapsed;
+        changed = true;
+      }
+      if (!changed) break;
+    }
+    if (collapsed > 0)
+      spdlog::debug("junctions: recombination on the patch's own triangles: {} collapses "
+                    "removed its flat folds", collapsed);
+  }
 
   PolygonSoup coarse_soup() const {
     PolygonSoup soup;
@@ -439,9 +709,13 @@ class Recombiner {
       normal_.push_back(vertex_normal[v.idx()].normalized());
       boundary_[v.idx()] = loop_of_[v.idx()] >= 0;
     }
+    // On the patch's own triangles the interface edges stay whole: the tubes then meet the
+    // junction at the interface's own vertices, as if it had kept its triangles (at h/2 a short
+    // tube beside it would have to halve its rings; AVM's tube 98, 2.4 mm long, inverted).
+    const bool whole_border = exact_split();
     std::vector<int32_t> midpoint(coarse_.number_of_edges(), -1);
     for (auto e : coarse_.edges()) {
-      if (diagonal_[e.idx()]) continue;
+      if (diagonal_[e.idx()] || (whole_border && coarse_.is_border(e))) continue;
       const auto h = coarse_.halfedge(e);
       const auto a = coarse_.source(h), b = coarse_.target(h);
       Vector3d p, n;
@@ -456,7 +730,8 @@ class Recombiner {
         n = (face_normal_[coarse_.face(h).idx()].normalized() +
              face_normal_[coarse_.face(coarse_.opposite(h)).idx()].normalized())
                 .normalized();
-        p = 0.5 * (point(a) + point(b));  // on the coarse mesh; projected below
+        p = 0.5 * (point(a) + point(b));  // on the coarse mesh; projected below (on the
+                                          // patch's own triangles: on the patch already)
       }
       midpoint[e.idx()] = add_vertex(p, n, coarse_.is_border(e));
     }
@@ -467,17 +742,73 @@ class Recombiner {
         if (!coarse_.is_border(h)) n += face_normal_[coarse_.face(h).idx()];
       }
       n.normalize();
-      const int32_t c = add_vertex(centre / double(element.size()), n, false);
-      const size_t k = element.size();
-      fine_face_normal_.insert(fine_face_normal_.end(), k, n);
-      for (size_t i = 0; i < k; ++i) {
-        const auto corner = coarse_.source(element[i]);
-        const int32_t out = midpoint[coarse_.edge(element[i]).idx()];
-        const int32_t in = midpoint[coarse_.edge(element[(i + k - 1) % k]).idx()];
-        if (m.add_face(PolyMesh::VertexHandle(corner.idx()), PolyMesh::VertexHandle(out),
-                       PolyMesh::VertexHandle(c), PolyMesh::VertexHandle(in))
-                .is_valid() == false)
+      // On the patch's own triangles the centre of a quad is the midpoint of its diagonal (an
+      // unpaired triangle's, its centroid): every split quad, fan-triangulated from its corner
+      // as the mesh report and the assembly do, then covers exactly a part of the two triangles
+      // of its pair, so the split mesh is the patch subdivided and crosses nothing the patch
+      // does not. resolve_crossings falls back on these positions.
+      // The element's rim, counter-clockwise: each corner, then its outgoing edge's midpoint
+      // where the edge has one. Each stretch of the rim from one midpoint to the next makes,
+      // with the centre, the quad (corner, next midpoint, centre, previous midpoint); a stretch
+      // over a whole interface edge has two corners, and makes a quad and a triangle.
+      std::vector<int32_t> rim;
+      size_t start = 0;
+      for (auto h : element) {
+        rim.push_back(int32_t(coarse_.source(h).idx()));
+        if (const int32_t mid = midpoint[coarse_.edge(h).idx()]; mid >= 0) {
+          if (start == 0) start = rim.size();
+          rim.push_back(mid);
+        }
+      }
+      if (start == 0) return fail("a coarse element has only interface edges");
+      std::rotate(rim.begin(), rim.begin() + std::ptrdiff_t(start), rim.end());
+      rim.push_back(rim.front());  // the rim now runs from a midpoint round to it again
+      const auto add = [&](std::initializer_list<int32_t> corners) {
+        std::vector<PolyMesh::VertexHandle> face;
+        for (const int32_t v : corners) face.emplace_back(v);
+        fine_face_normal_.push_back(n);
+        return m.add_face(face).is_valid();
+      };
+      // A triangle with two interface edges has one midpoint, and its centroid lies on the line
+      // from that midpoint to the opposite corner: two triangles from the midpoint instead.
+      if (rim.size() == 5) {
+        if (!add({rim[1], rim[2], rim[0]}) || !add({rim[2], rim[3], rim[0]}))
           return fail("the split quads do not form a manifold mesh");
+        continue;
+      }
+      const int32_t c = add_vertex(
+          exact_split() && element.size() == 4
+              ? Vector3d(0.5 * (point(coarse_.source(element[0])) +
+                                point(coarse_.source(element[2]))))
+              : Vector3d(centre / double(element.size())),
+          n, false);
+
+      for (size_t from = 0; from + 1 < rim.size();) {
+        size_t to = from + 1;
+        while (!is_midpoint(rim[to])) ++to;
+        // An odd stretch leaves a triangle, at its start or its end: where the quads come out
+        // better (a corner of 180° where the centre lies on the line of two rim points).
+        size_t j = from;
+        if ((to - from) % 2 == 1) {
+          const auto worst = [&](size_t first) {
+            double w = 1;
+            for (size_t i = first; i + 2 <= first + (to - from - 1); i += 2)
+              w = std::min(w, corner_jacobian({point_at(rim[i + 1]), point_at(rim[i + 2]),
+                                               point_at(c), point_at(rim[i])}, n));
+            return w;
+          };
+          if (worst(from + 1) > worst(from)) {
+            if (!add({rim[from], rim[from + 1], c}))
+              return fail("the split quads do not form a manifold mesh");
+            j = from + 1;
+          }
+        }
+        for (; j + 2 <= to; j += 2)
+          if (!add({rim[j + 1], rim[j + 2], c, rim[j]}))
+            return fail("the split quads do not form a manifold mesh");
+        if (j + 1 == to && !add({rim[j], rim[j + 1], c}))
+          return fail("the split quads do not form a manifold mesh");
+        from = to;
       }
     }
     // Per interface: its coarse vertices and boundary midpoints in the loop's direction, from the
@@ -489,6 +820,7 @@ class Recombiner {
       for (auto h : coarse_loops_[i]) {
         const auto s = coarse_.source(h);
         keyed.emplace_back(arc_[s.idx()], int32_t(s.idx()));
+        if (whole_border) continue;
         keyed.emplace_back(
             std::fmod(arc_[s.idx()] +
                           0.5 * forward(line, arc_[s.idx()], arc_[coarse_.target(h).idx()]),
@@ -500,6 +832,24 @@ class Recombiner {
       out_.stats.boundary_vertices += int64_t(keyed.size());
     }
   }
+
+  Vector3d point_at(int32_t v) const { return position(v); }
+
+  // The smallest corner scaled Jacobian of the quad p against n.
+  static double corner_jacobian(const std::array<Vector3d, 4>& p, const Vector3d& n) {
+    double worst = 1;
+    for (size_t i = 0; i < 4; ++i) {
+      const Vector3d next = p[(i + 1) % 4] - p[i], prev = p[(i + 3) % 4] - p[i];
+      const double len = next.norm() * prev.norm();
+      worst = std::min(worst, len > 0 ? next.cross(prev).dot(n) / len : -1.0);
+    }
+    return worst;
+  }
+
+  // Whether the split's points lie on the coarse triangles as they are, without projection.
+  bool exact_split() const { return length_ == 0 || decimate_; }
+
+  bool is_midpoint(int32_t v) const { return size_t(v) >= coarse_.number_of_vertices(); }
 
   int32_t add_vertex(const Vector3d& p, const Vector3d& n, bool on_boundary) {
     out_.mesh.add_vertex(OpenMesh::Vec3d(p.x(), p.y(), p.z()));
@@ -518,26 +868,55 @@ class Recombiner {
   // projected back onto the patch on the side its normal faces. Interface vertices stay.
   void smooth() {
     auto& m = out_.mesh;
+    // The quads' corners and each vertex's quads as flat tables: the smoothing, untangling and
+    // repair below read them millions of times (OpenMesh's circulators cost 2× as much).
+    corners_.clear();
+    for (auto f : m.faces()) {
+      std::array<int32_t, 4> c{-1, -1, -1, -1};  // a triangle's fourth is −1
+      size_t k = 0;
+      for (auto v : m.fv_range(f)) c[k++] = v.idx();
+      corners_.push_back(c);
+    }
+    faces_at_.assign(m.n_vertices() + 1, 0);
+    for (const auto& c : corners_)
+      for (const int32_t v : c)
+        if (v >= 0) ++faces_at_[size_t(v) + 1];
+    for (size_t i = 1; i < faces_at_.size(); ++i) faces_at_[i] += faces_at_[i - 1];
+    vertex_faces_.resize(size_t(faces_at_.back()));
+    {
+      std::vector<int32_t> next(faces_at_.begin(), faces_at_.end() - 1);
+      for (size_t f = 0; f < corners_.size(); ++f)
+        for (const int32_t v : corners_[f])
+          if (v >= 0) vertex_faces_[size_t(next[size_t(v)]++)] = int32_t(f);
+    }
     const size_t coarse_vertices = coarse_.number_of_vertices();
-    for (auto v : m.vertices())
-      if (size_t(v.idx()) >= coarse_vertices && !boundary_[size_t(v.idx())])
-        try_move(v, tree_.closest_point(to_eigen(m.point(v)), &normal_[size_t(v.idx())]));
+    if (!exact_split())
+      for (auto v : m.vertices())
+        if (size_t(v.idx()) >= coarse_vertices && !boundary_[size_t(v.idx())])
+          try_move(v, tree_.closest_point(to_eigen(m.point(v)), &normal_[size_t(v.idx())]));
     for (auto v : m.vertices()) rest_.push_back(to_eigen(m.point(v)));
     // On the patch's own triangles the quads are h/2: twice the steps for the same reach
     // (aorta.mha's 11.9k-triangle patch: 11.45° after 20 steps, 10.81° after 40).
     const int steps = options_.smoothing_iterations * (length_ > 0 ? 1 : 2);
+    // Vertices in colour classes, no two of a class on one quad (greedy, index order): a class
+    // moves in parallel, each vertex reading only other classes' positions, so a step is the
+    // same as moving them one after the other in class order, whatever the thread count.
+    const auto classes = colour_classes();
     for (int iteration = 0; iteration < steps; ++iteration) {
       // Steps in the tangent plane, projected onto the patch every kProjectEvery steps and at the
       // end (the projection is most of a step's cost; a tangential step of a fraction of h leaves
       // the surface by its square).
       const bool project = (iteration + 1) % kProjectEvery == 0 || iteration + 1 == steps;
-      for (auto v : m.vertices()) {
-        if (boundary_[size_t(v.idx())]) continue;
+      for (const auto& members : classes)
+        tbb::parallel_for(tbb::blocked_range<size_t>(0, members.size(), 512),
+                          [&](const tbb::blocked_range<size_t>& range) {
+        for (size_t i = range.begin(); i != range.end(); ++i) {
+        const PolyMesh::VertexHandle v(members[i]);
         Vector3d target = Vector3d::Zero();
         int n = 0;
-        for (auto h : m.voh_range(v)) {
-          if (m.is_boundary(h)) continue;
-          target += square_corner(m.face_handle(h), v);
+        for (const int32_t f : faces_of(v)) {
+          if (!is_quad(f)) continue;
+          target += square_corner(f, v);
           ++n;
         }
         if (n == 0) continue;
@@ -546,8 +925,29 @@ class Recombiner {
         Vector3d step = target / double(n) - p;
         step -= step.dot(normal) * normal;
         try_move(v, project ? tree_.closest_point(p + step, &normal) : Vector3d(p + step));
-      }
+        }
+      });
     }
+  }
+
+  // The interior vertices in classes such that no quad has two corners of one class; each class
+  // in index order.
+  std::vector<std::vector<int32_t>> colour_classes() const {
+    std::vector<int32_t> colour(boundary_.size(), -1);
+    std::vector<std::vector<int32_t>> classes;
+    std::vector<char> taken;
+    for (size_t v = 0; v < boundary_.size(); ++v) {
+      if (boundary_[v]) continue;
+      taken.assign(classes.size() + 1, 0);
+      for (const int32_t f : faces_of(PolyMesh::VertexHandle(int32_t(v))))
+        for (const int32_t w : corners_[size_t(f)])
+          if (w >= 0 && colour[size_t(w)] >= 0) taken[size_t(colour[size_t(w)])] = 1;
+      const auto c = size_t(std::find(taken.begin(), taken.end(), 0) - taken.begin());
+      if (c == classes.size()) classes.emplace_back();
+      classes[c].push_back(int32_t(v));
+      colour[v] = int32_t(c);
+    }
+    return classes;
   }
 
   // Vertices of quads still below kMinJacobian after smoothing (a projection across a crease, a
@@ -557,10 +957,10 @@ class Recombiner {
     auto& m = out_.mesh;
     for (int round = 0; round < kUntangleRounds; ++round) {
       std::vector<PolyMesh::VertexHandle> movable;
-      for (auto f : m.faces())
-        if (min_jacobian(f) < kMinJacobian)
-          for (auto v : m.fv_range(f))
-            if (!boundary_[size_t(v.idx())]) movable.push_back(v);
+      for (size_t f = 0; f < corners_.size(); ++f)
+        if (min_jacobian(int32_t(f)) < kMinJacobian)
+          for (const int32_t v : corners_[f])
+            if (v >= 0 && !boundary_[size_t(v)]) movable.push_back(PolyMesh::VertexHandle(v));
       if (movable.empty()) return;
       std::sort(movable.begin(), movable.end());
       movable.erase(std::unique(movable.begin(), movable.end()), movable.end());
@@ -572,11 +972,11 @@ class Recombiner {
           mean += to_eigen(m.point(w));
           ++n;
         }
-        for (auto h : m.voh_range(v))
-          if (!m.is_boundary(h)) {
-            square += square_corner(m.face_handle(h), v);
-            ++q;
-          }
+        for (const int32_t f : faces_of(v)) {
+          if (!is_quad(f)) continue;
+          square += square_corner(f, v);
+          ++q;
+        }
         std::vector<Vector3d> tries;
         for (const Vector3d& target : {Vector3d(mean / double(std::max(n, 1))),
                                        Vector3d(square / double(std::max(q, 1)))})
@@ -611,8 +1011,8 @@ class Recombiner {
   void resolve_crossings() {
     auto& m = out_.mesh;
     const double step = kCrossingStep * options_.target_edge_length;
+    auto pairs = mesh::self_intersecting_pairs(mesh::to_soup(m));
     for (int round = 0;; ++round) {
-      const auto pairs = mesh::self_intersecting_pairs(mesh::to_soup(m));
       if (round > 0 || !pairs.empty())
         spdlog::debug("junctions: recombination at {:.3g} mm: {} crossing pairs after {} rounds "
                       "({} vertex steps)", length_, pairs.size(), round, crossing_moves_);
@@ -625,6 +1025,42 @@ class Recombiner {
         for (const int32_t f : {a, b})
           for (auto v : m.fv_range(PolyMesh::FaceHandle(f)))
             if (!boundary_[size_t(v.idx())]) moving.push_back(v);
+      // Where the split is exact (the patch's own triangles, or collapses of them: the split
+      // quads then cover the crossing-free coarse triangles), from the second round on the
+      // crossing quads and `round` rings around them go back to the split's positions outright.
+      if (exact_split() && round > 0) {
+        for (int ring = 0; ring < round; ++ring) {
+          const size_t n = moving.size();
+          for (size_t i = 0; i < n; ++i)
+            for (const int32_t f : faces_of(moving[i]))
+              for (const int32_t w : corners_[size_t(f)])
+                if (w >= 0 && !boundary_[size_t(w)]) moving.emplace_back(w);
+          std::sort(moving.begin(), moving.end());
+          moving.erase(std::unique(moving.begin(), moving.end()), moving.end());
+        }
+        // Back outright, then also the corners of any quad that now folds (a corner back and
+        // its neighbour not), until none does.
+        for (size_t done = 0; done < moving.size();) {
+          const size_t n = moving.size();
+          for (size_t i = done; i < n; ++i) {
+            const Vector3d& r = rest_[size_t(moving[i].idx())];
+            m.set_point(moving[i], {r.x(), r.y(), r.z()});
+          }
+          for (size_t i = done; i < n; ++i)
+            for (const int32_t f : faces_of(moving[i]))
+              if (!(min_jacobian(f) > 0))
+                for (const int32_t w : corners_[size_t(f)])
+                  if (w >= 0 && !boundary_[size_t(w)] &&
+                      to_eigen(m.point(PolyMesh::VertexHandle(w))) != rest_[size_t(w)])
+                    moving.emplace_back(w);
+          done = n;
+        }
+        std::sort(moving.begin(), moving.end());
+        moving.erase(std::unique(moving.begin(), moving.end()), moving.end());
+        crossing_moves_ += int64_t(moving.size());
+        pairs = crossings_after_moving(pairs, moving);
+        continue;
+      }
       std::sort(moving.begin(), moving.end());
       moving.erase(std::unique(moving.begin(), moving.end()), moving.end());
       // First back to where the split put them (smoothing can slide a quad across a gap), then
@@ -637,17 +1073,90 @@ class Recombiner {
                             : Vector3d(to_eigen(m.point(v)) - step * normal_[size_t(v.idx())]),
                  length_ > 0 ? kMinJacobian : kMinRepairJacobian);
       crossing_moves_ += int64_t(moving.size());
+      pairs = crossings_after_moving(pairs, moving);
     }
   }
 
-  // Where the least-squares square fitted to quad f puts its corner v.
-  Vector3d square_corner(PolyMesh::FaceHandle f, PolyMesh::VertexHandle v) const {
+  // The crossing pairs of quads after `moved` moved, given those before: the pairs of quads
+  // that did not move stand; the moved quads (those around a moved vertex) are tested again
+  // against every quad whose box meets one of theirs (the same exact test, on that part).
+  std::vector<std::pair<int32_t, int32_t>> crossings_after_moving(
+      const std::vector<std::pair<int32_t, int32_t>>& before,
+      const std::vector<PolyMesh::VertexHandle>& moved) const {
     const auto& m = out_.mesh;
+    std::vector<char> is_moved(corners_.size(), 0);
+    std::vector<int32_t> moved_faces;
+    for (auto v : moved)
+      for (const int32_t f : faces_of(v))
+        if (!is_moved[size_t(f)]) {
+          is_moved[size_t(f)] = 1;
+          moved_faces.push_back(f);
+        }
+    std::vector<std::pair<int32_t, int32_t>> pairs;
+    for (const auto& [a, b] : before)
+      if (!is_moved[size_t(a)] && !is_moved[size_t(b)]) pairs.emplace_back(a, b);
+    const auto box_of_quad = [&](size_t f) {
+      Eigen::AlignedBox3d box;
+      for (const int32_t v : corners_[f])
+        if (v >= 0) box.extend(position(v));
+      return box;
+    };
+    // The moved quads' boxes in a hash grid of cells as large as the largest of them.
+    std::vector<Eigen::AlignedBox3d> boxes;
+    double cell = 0;
+    for (const int32_t f : moved_faces) {
+      boxes.push_back(box_of_quad(size_t(f)));
+      cell = std::max(cell, boxes.back().sizes().maxCoeff());
+    }
+    if (!(cell > 0)) return pairs;
+    const auto key = [&](const Vector3d& p) {
+      const Eigen::Array3i c = (p.array() / cell).floor().cast<int>();
+      return (int64_t(c.x()) * 73856093) ^ (int64_t(c.y()) * 19349663) ^ (int64_t(c.z()) * 83492791);
+    };
+    std::unordered_map<int64_t, std::vector<int32_t>> grid;
+    for (size_t i = 0; i < boxes.size(); ++i) grid[key(boxes[i].center())].push_back(int32_t(i));
+    PolygonSoup soup;
+    soup.points.reserve(m.n_vertices());
+    for (auto v : m.vertices()) soup.points.push_back(to_eigen(m.point(v)));
+    std::vector<int32_t> global;  // soup face → quad
+    for (size_t f = 0; f < corners_.size(); ++f) {
+      const Eigen::AlignedBox3d box = box_of_quad(f);
+      bool near = is_moved[f];
+      // A box no larger than a cell meets the boxes centred in the 3×3×3 cells around its own.
+      const Eigen::Array3i c = (box.center().array() / cell).floor().cast<int>();
+      for (int dx = -1; dx <= 1 && !near; ++dx)
+        for (int dy = -1; dy <= 1 && !near; ++dy)
+          for (int dz = -1; dz <= 1 && !near; ++dz) {
+            const auto it = grid.find(key(Vector3d((c.x() + dx + 0.5) * cell,
+                                                   (c.y() + dy + 0.5) * cell,
+                                                   (c.z() + dz + 0.5) * cell)));
+            if (it == grid.end()) continue;
+            for (const int32_t i : it->second)
+              if (boxes[size_t(i)].intersects(box)) {
+                near = true;
+                break;
+              }
+          }
+      if (!near) continue;
+      soup.faces.push_back({corners_[f].begin(), corners_[f].begin() + (is_quad(int32_t(f)) ? 4 : 3)});
+      global.push_back(int32_t(f));
+    }
+    for (const auto& [a, b] : mesh::self_intersecting_pairs(soup)) {
+      const int32_t fa = global[size_t(a)], fb = global[size_t(b)];
+      if (is_moved[size_t(fa)] || is_moved[size_t(fb)])
+        pairs.emplace_back(std::min(fa, fb), std::max(fa, fb));
+    }
+    std::sort(pairs.begin(), pairs.end());
+    return pairs;
+  }
+
+  // Where the least-squares square fitted to quad f puts its corner v.
+  Vector3d square_corner(int32_t f, PolyMesh::VertexHandle v) const {
     std::array<Vector3d, 4> q;
-    size_t k = 0, at = 0;
-    for (auto w : m.fv_range(f)) {
-      if (w == v) at = k;
-      q[k++] = to_eigen(m.point(w));
+    size_t at = 0;
+    for (size_t k = 0; k < 4; ++k) {
+      if (corners_[size_t(f)][k] == v.idx()) at = k;
+      q[k] = position(corners_[size_t(f)][k]);
     }
     const Vector3d c = 0.25 * (q[0] + q[1] + q[2] + q[3]);
     const Vector3d n = ((q[2] - q[0]).cross(q[3] - q[1])).normalized();
@@ -665,23 +1174,33 @@ class Recombiner {
 
   // The smallest corner scaled Jacobian of v's quads, against the coarse normals.
   double min_jacobian_around(PolyMesh::VertexHandle v) const {
-    const auto& m = out_.mesh;
     double worst = 1;
-    for (auto f : m.vf_range(v)) worst = std::min(worst, min_jacobian(f));
+    for (const int32_t f : faces_of(v)) worst = std::min(worst, min_jacobian(f));
     return worst;
   }
 
-  double min_jacobian(PolyMesh::FaceHandle f) const {
-    const auto& m = out_.mesh;
+  std::span<const int32_t> faces_of(PolyMesh::VertexHandle v) const {
+    return {vertex_faces_.data() + faces_at_[size_t(v.idx())],
+            vertex_faces_.data() + faces_at_[size_t(v.idx()) + 1]};
+  }
+
+  Vector3d position(int32_t v) const {
+    const auto& p = out_.mesh.point(PolyMesh::VertexHandle(v));
+    return {p[0], p[1], p[2]};
+  }
+
+  bool is_quad(int32_t f) const { return corners_[size_t(f)][3] >= 0; }
+
+  double min_jacobian(int32_t f) const {
+    if (!is_quad(f)) return triangle_jacobian(f);
     std::array<Vector3d, 4> p;
-    size_t k = 0;
-    for (auto v : m.fv_range(f)) p[k++] = to_eigen(m.point(v));
+    for (size_t k = 0; k < 4; ++k) p[k] = position(corners_[size_t(f)][k]);
     // Against the normal of the coarse quad or triangle the face was split from: a fine quad
     // folds if it turns over against its own coarse element (the coarse mesh's own creases,
     // sharp where CGAL's coarse triangles span a thin vessel, are not folds of the split).
     // And against the quad's own (Newell) normal, as the final mesh report tests it: a concave
     // corner.
-    const Vector3d& n = fine_face_normal_[size_t(f.idx())];
+    const Vector3d& n = fine_face_normal_[size_t(f)];
     const Vector3d own = (p[2] - p[0]).cross(p[3] - p[1]).normalized();
     double worst = 1;
     for (size_t i = 0; i < 4; ++i) {
@@ -693,15 +1212,33 @@ class Recombiner {
     return worst;
   }
 
+  // A triangle's (one per interface edge on the patch's own triangles): its corners' sines
+  // against the coarse normal, scaled so an equilateral triangle scores 1 (as the scaled
+  // Jacobian of triangles is usually normalised).
+  double triangle_jacobian(int32_t f) const {
+    const auto& c = corners_[size_t(f)];
+    const std::array<Vector3d, 3> p{position(c[0]), position(c[1]), position(c[2])};
+    const Vector3d& n = fine_face_normal_[size_t(f)];
+    double worst = 1;
+    for (size_t i = 0; i < 3; ++i) {
+      const Vector3d next = p[(i + 1) % 3] - p[i], prev = p[(i + 2) % 3] - p[i];
+      const double len = next.norm() * prev.norm();
+      worst = std::min(worst, len > 0 ? next.cross(prev).dot(n) / len * 2 / std::sqrt(3.0) : -1.0);
+    }
+    return worst;
+  }
+
   // Moves v to `to` unless that leaves one of its quads with a corner below `floor` (and worse
   // than before).
   void try_move(PolyMesh::VertexHandle v, const Vector3d& to, double floor = kMinJacobian) {
     auto& m = out_.mesh;
     const auto from = m.point(v);
-    const double before = min_jacobian_around(v);
     m.set_point(v, {to.x(), to.y(), to.z()});
     const double after = min_jacobian_around(v);
-    if (!(after >= floor || after >= before)) m.set_point(v, from);
+    if (after >= floor) return;
+    m.set_point(v, from);
+    if (after < min_jacobian_around(v)) return;  // worse than before
+    m.set_point(v, {to.x(), to.y(), to.z()});
   }
 
 
@@ -710,23 +1247,57 @@ class Recombiner {
     auto& m = out_.mesh;
     auto& s = out_.stats;
     for (auto f : m.faces()) {
-      const double j = min_jacobian(f);
-      s.min_scaled_jacobian = std::min(s.min_scaled_jacobian, j);
+      const double j = min_jacobian(f.idx());
+      if (is_quad(f.idx())) {
+        s.min_scaled_jacobian = std::min(s.min_scaled_jacobian, j);
+        ++s.quads;
+      }
       s.inverted_faces += !(j > 0);
     }
-    s.faces = s.quads = int64_t(m.n_faces());
+    s.faces = int64_t(m.n_faces());
     s.vertices = int64_t(m.n_vertices());
     for (auto v : m.vertices())
       s.irregular_vertices += !m.is_boundary(v) && m.valence(v) != 4;
     fail(quad_patch_failure(m, out_.boundary, int64_t(loops_.size()), 0, s.inverted_faces));
     if (!out_.failure.empty()) return;
-    s.hausdorff = mesh::distance(mesh::to_soup(m), mesh::to_soup(patch_)).hausdorff;
+    s.hausdorff = hausdorff();
     // Coarse triangles 2h long cut off what is narrower than they are (a spike, a short stub):
     // such a result is not kept where a finer attempt follows (the last attempt, on the patch's
     // own triangles, keeps whatever it gets).
     if (length_ > 0 && s.hausdorff > options_.max_hausdorff * options_.target_edge_length)
       fail(fmt::format("the quads are {:.3g} mm from the patch, over max_hausdorff = {:g}·h",
                        s.hausdorff, options_.max_hausdorff));
+  }
+
+  // The two-sided distance between the quads and the patch, sampled at the vertices of each
+  // against the other's triangles (the quads fan-triangulated from their first corner, as the
+  // final mesh's report does): what the attempts are judged by, a spike cut off or a quad lifted
+  // off the surface. Vertices only — 5× cheaper than mesh::distance's dense sampling on a
+  // 500k-quad patch, and within its noise on the tests' patches.
+  double hausdorff() const {
+    std::vector<mesh::TriangleTree::Triangle> fan;
+    fan.reserve(2 * corners_.size());
+    for (const auto& c : corners_) {
+      fan.push_back({position(c[0]), position(c[1]), position(c[2])});
+      if (c[3] >= 0) fan.push_back({position(c[0]), position(c[2]), position(c[3])});
+    }
+    const mesh::TriangleTree quads(fan);
+    const auto farthest = [](size_t n, auto&& distance) {
+      return tbb::parallel_reduce(
+          tbb::blocked_range<size_t>(0, n, 4096), 0.0,
+          [&](const tbb::blocked_range<size_t>& r, double d) {
+            for (size_t i = r.begin(); i != r.end(); ++i) d = std::max(d, distance(i));
+            return d;
+          },
+          [](double a, double b) { return std::max(a, b); });
+    };
+    const double from_quads = farthest(boundary_.size(), [&](size_t v) {
+      return tree_.distance(position(int32_t(v)));
+    });
+    const double from_patch = farthest(patch_.n_vertices(), [&](size_t v) {
+      return quads.distance(to_eigen(patch_.point(OpenMesh::VertexHandle(int32_t(v)))));
+    });
+    return std::max(from_quads, from_patch);
   }
 
   static constexpr double kMinJacobian = 0.2;      // a move may not bring a corner below this
@@ -738,12 +1309,18 @@ class Recombiner {
   static constexpr double kCrossingStep = 0.05;
   static constexpr int kAugmentDepth = 8;          // pairs an alternating path may shift          // smoothing steps per projection onto the patch
   static constexpr double kMaxFold = 60 * std::numbers::pi / 180;
+  static constexpr double kShortest = 0.8, kLongest = 4.0 / 3;  // × length_ (decimate)
+  static constexpr double kMaxTurn = 30 * std::numbers::pi / 180;  // a collapse's (decimate)
+  static constexpr double kFlatFold = 170 * std::numbers::pi / 180;  // normals this far apart
+  static constexpr double kFlatArea = 1e-8;  // 2·area / longest edge² of a flat triangle
+  static constexpr int kFoldRounds = 10;
 
   const TriMesh& patch_;
   const std::vector<std::vector<int32_t>>& loops_;
   const RecombineOptions& options_;
   const mesh::TriangleTree& tree_;
   const double length_;
+  const bool decimate_;  // coarsen by collapses alone (decimate()), not CGAL's remeshing
   std::vector<Polyline> polylines_;            // per interface
   Coarse coarse_;
   std::vector<Vector3d> face_normal_;          // per coarse face, area-weighted
@@ -762,6 +1339,8 @@ class Recombiner {
   std::vector<char> boundary_;    // per output vertex: on an interface
   int64_t crossing_moves_ = 0;    // vertex steps resolve_crossings made
   std::vector<Vector3d> rest_;    // per output vertex: its position before smoothing
+  std::vector<std::array<int32_t, 4>> corners_;  // per output quad, from smooth() on
+  std::vector<int32_t> faces_at_, vertex_faces_;  // per output vertex: its quads (CSR)
   JunctionMesh out_;
 };
 
@@ -795,10 +1374,12 @@ JunctionMesh recombine_junction(const TriMesh& patch,
   // else the patch's own triangles as the coarse ones (0: no remeshing; they do not cross each
   // other, and their quads come out h/2).
   constexpr double kMinSecond = 1.2;
+  const bool coarse = int64_t(patch.n_faces()) <= options.coarse_max_faces;
   for (const double length : {first, 0.75 * first, 0.0}) {
     if (length > 0 && length < first && length < kMinSecond * h) continue;
+    if (length > 0 && !coarse && !options.decimate_large) continue;
     ++attempt;
-    result = Recombiner(patch, loops, options, tree, length).run();
+    result = Recombiner(patch, loops, options, tree, length, !coarse && length > 0).run();
     result.stats.attempts = attempt;
     result.stats.edge_length = (length > 0 ? length : h) / 2;
     result.stats.mesher = "recombined";

@@ -49,6 +49,13 @@ struct RecombineOptions {
                                   // patch's own triangles), [0, 100]
   double max_hausdorff = 1.5;     // a coarse attempt whose quads are further than this × h from
                                   // the patch (two-sided) gives way to the next, finer one, > 0
+  int64_t coarse_max_faces = 50000;  // a patch with more triangles is not remeshed coarsely
+                                     // (that crosses the walls of one that large: AVM's nidus)
+                                     // but recombined on its own triangles (quads of h/2), >= 0
+  bool decimate_large = false;  // such a patch is first coarsened by edge collapses alone (its
+                                // own vertices, no crossing made; quads of about h): ~2.7× fewer
+                                // quads and faster, but corners further off 90° (AVM's nidus:
+                                // 188k quads at 11.7° against 512k at 10.1°)
 };
 
 // `loops` as for mesh_junction: the patch's boundary loops, each in the direction of its boundary

@@ -114,10 +114,24 @@ const std::map<std::string, Spec>& specs() {
           p.junction_max_faces = parse_int(k, v, 100, 10000000);
         }}},
       {"recombine_max_faces",
-       {"50000, [0, 10000000]: under junction_fallback=quads, junction patches with more "
+       {"2000000, [0, 10000000]: under junction_fallback=quads, junction patches with more "
         "triangles keep them instead of being recombined into quads",
         [](Params& p, const std::string& k, const std::string& v) {
           p.recombine_max_faces = parse_int(k, v, 0, 10000000);
+        }}},
+      {"recombine_coarse_max_faces",
+       {"50000, [0, 10000000]: junction patches with more triangles are recombined on their own "
+        "triangles (quads of h/2) instead of a coarse remeshing at 2h (quads of h), which crosses "
+        "the walls of a patch that large",
+        [](Params& p, const std::string& k, const std::string& v) {
+          p.recombine_coarse_max_faces = parse_int(k, v, 0, 10000000);
+        }}},
+      {"recombine_decimate",
+       {"off | on: patches over recombine_coarse_max_faces are first recombined on their "
+        "triangles coarsened by edge collapses (quads of about h, ~2.7× fewer, corners further "
+        "off 90°)",
+        [](Params& p, const std::string& k, const std::string& v) {
+          p.recombine_decimate = parse_bool(k, v);
         }}},
       {"anisotropy",
        {"3, [1, 10]: tube anisotropy s", [](Params& p, const std::string& k, const std::string& v) {
@@ -256,6 +270,8 @@ nlohmann::json to_json(const Params& p) {
                                                                                   : "quads"},
       {"junction_max_faces", p.junction_max_faces},
       {"recombine_max_faces", p.recombine_max_faces},
+      {"recombine_coarse_max_faces", p.recombine_coarse_max_faces},
+      {"recombine_decimate", p.recombine_decimate},
       {"anisotropy", p.anisotropy},
       {"rotation_optimisation", p.rotation_optimisation},
       {"threads", p.threads},

@@ -36,9 +36,13 @@ struct Params {
   JunctionFallback junction_fallback = JunctionFallback::kQuads;
   int64_t junction_max_faces = 10000;      // larger junction patches are not given to MIQ (the
                                            // rounding's cost grows steeply): a junction failure
-  int64_t recombine_max_faces = 50000;     // under junction_fallback=quads, larger patches keep
+  int64_t recombine_max_faces = 2000000;   // under junction_fallback=quads, larger patches keep
                                            // their triangles (the recombination's smoothing and
                                            // crossing checks grow with the patch)
+  int64_t recombine_coarse_max_faces = 50000;  // larger patches are recombined on their own
+                                               // triangles, without the coarse remeshing
+  bool recombine_decimate = false;             // ... or first on their triangles coarsened by
+                                               // collapses (fewer quads, corners further off)
   double anisotropy = 3.0;                 // tube anisotropy s, 1..10
   bool rotation_optimisation = true;       // tube ring rotation (paper §2.3)
   int threads = 0;                         // 0 = all hardware threads, else 1..256

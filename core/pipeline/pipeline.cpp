@@ -420,6 +420,8 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
   options.target_edge_length = s.target_edge_length;
   junctions::RecombineOptions recombine_options;
   recombine_options.target_edge_length = s.target_edge_length;
+  recombine_options.coarse_max_faces = s.params.recombine_coarse_max_faces;
+  recombine_options.decimate_large = s.params.recombine_decimate;
   std::vector<junctions::JunctionMesh> meshed(patches.size());
   std::vector<std::string> miq_failure(patches.size());  // why MIQ did not mesh it, if not
   std::mutex progress_mutex;
@@ -447,8 +449,16 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
              "Jacobian <= 0 against the quad's normal)";
     return {};
   };
+  // Largest patches first: a patch as large as AVM's nidus takes most of the stage, and started
+  // last it would run alone after the others.
+  std::vector<size_t> by_size(patches.size());
+  std::iota(by_size.begin(), by_size.end(), size_t(0));
+  std::stable_sort(by_size.begin(), by_size.end(), [&](size_t a, size_t b) {
+    return patches[a].mesh.n_faces() > patches[b].mesh.n_faces();
+  });
   auto body = [&](const tbb::blocked_range<size_t>& range) {
-    for (size_t i = range.begin(); i != range.end(); ++i) {
+    for (size_t r = range.begin(); r != range.end(); ++r) {
+      const size_t i = by_size[r];
       if (ctx.cancel.cancelled()) return;
       miq_failure[i] = miq(i);
       if (!miq_failure[i].empty()) {
