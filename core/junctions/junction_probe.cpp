@@ -10,7 +10,8 @@
 //            --recombine  meshes by the quad fallback instead (recombine.h) and prints its quads'
 //                        angle deviation and irregular vertices; --coarse X, --smooth N and
 //                        --pair D, --valence W set its coarse_scale, smoothing_iterations,
-//                        max_pair_deviation, valence_weight
+//                        max_pair_deviation, valence_weight; --coarse-max N its
+//                        coarse_max_faces (50000), --decimate its decimate_large
 //            --write DIR  writes each result mesh as DIR/quads-<first segment>.ply
 //            -v          debug log (the recombination's steps and times)
 //
@@ -252,13 +253,18 @@ int main(int argc, char** argv) {
   if (const auto it = std::find(args.begin(), args.end(), "--recombine"); it != args.end()) {
     recombine.emplace();
     args.erase(it);
+    if (const auto d = std::find(args.begin(), args.end(), "--decimate"); d != args.end()) {
+      recombine->decimate_large = true;
+      args.erase(d);
+    }
   }
-  for (const char* option : {"--coarse", "--smooth", "--pair", "--valence"})
+  for (const char* option : {"--coarse", "--smooth", "--pair", "--valence", "--coarse-max"})
     for (size_t i = 0; i + 1 < args.size(); ++i)
       if (args[i] == option && recombine) {
         if (args[i] == "--coarse") recombine->coarse_scale = std::stod(args[i + 1]);
         else if (args[i] == "--pair") recombine->max_pair_deviation = std::stod(args[i + 1]);
         else if (args[i] == "--valence") recombine->valence_weight = std::stod(args[i + 1]);
+        else if (args[i] == "--coarse-max") recombine->coarse_max_faces = std::stoll(args[i + 1]);
         else recombine->smoothing_iterations = std::stoi(args[i + 1]);
         args.erase(args.begin() + long(i), args.begin() + long(i) + 2);
         break;
