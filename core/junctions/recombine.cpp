@@ -132,9 +132,9 @@ class Recombiner {
  public:
   Recombiner(const TriMesh& patch, const std::vector<std::vector<int32_t>>& loops,
              const RecombineOptions& options, const mesh::TriangleTree& tree, double coarse_length,
-             bool decimate)
+             bool large)
       : patch_(patch), loops_(loops), options_(options), tree_(tree), length_(coarse_length),
-        decimate_(decimate) {
+        large_(large), decimate_(large && coarse_length > 0) {
     for (const auto& loop : loops) {
       std::vector<Vector3d> points;
       for (int32_t v : loop) points.push_back(to_eigen(patch.point(OpenMesh::VertexHandle(v))));
@@ -709,9 +709,10 @@ class Recombiner {
       normal_.push_back(vertex_normal[v.idx()].normalized());
       boundary_[v.idx()] = loop_of_[v.idx()] >= 0;
     }
-    // On the patch's own triangles the interface edges stay whole: the tubes then meet the
-    // junction at the interface's own vertices, as if it had kept its triangles (at h/2 a short
-    // tube beside it would have to halve its rings; AVM's tube 98, 2.4 mm long, inverted).
+    // Where the split is exact (a patch over coarse_max_faces) the interface edges stay whole:
+    // the tubes then meet the junction at the interface's own vertices, as if it had kept its
+    // triangles (at h/2 a short tube beside it would have to halve its rings; AVM's tube 98,
+    // 2.4 mm long, inverted).
     const bool whole_border = exact_split();
     std::vector<int32_t> midpoint(coarse_.number_of_edges(), -1);
     for (auto e : coarse_.edges()) {
@@ -742,11 +743,11 @@ class Recombiner {
         if (!coarse_.is_border(h)) n += face_normal_[coarse_.face(h).idx()];
       }
       n.normalize();
-      // On the patch's own triangles the centre of a quad is the midpoint of its diagonal (an
+      // Where the split is exact the centre of a quad is the midpoint of its diagonal (an
       // unpaired triangle's, its centroid): every split quad, fan-triangulated from its corner
       // as the mesh report and the assembly do, then covers exactly a part of the two triangles
-      // of its pair, so the split mesh is the patch subdivided and crosses nothing the patch
-      // does not. resolve_crossings falls back on these positions.
+      // of its pair, so the split mesh is the coarse triangles subdivided and crosses nothing
+      // they do not. resolve_crossings falls back on these positions.
       // The element's rim, counter-clockwise: each corner, then its outgoing edge's midpoint
       // where the edge has one. Each stretch of the rim from one midpoint to the next makes,
       // with the centre, the quad (corner, next midpoint, centre, previous midpoint); a stretch
@@ -847,7 +848,11 @@ class Recombiner {
   }
 
   // Whether the split's points lie on the coarse triangles as they are, without projection.
-  bool exact_split() const { return length_ == 0 || decimate_; }
+  // (Only on a patch over coarse_max_faces: on a smaller one the fallback to its own triangles
+  // keeps the split of the coarse attempts — centres at the corners' mean, projected, interface
+  // edges halved — whose corners come out closer to 90°: carotid 9.53° against 9.61°, aorta.mha
+  // 9.60° against 9.90°; the repair resolves its few crossings.)
+  bool exact_split() const { return large_; }
 
   bool is_midpoint(int32_t v) const { return size_t(v) >= coarse_.number_of_vertices(); }
 
@@ -1320,6 +1325,7 @@ class Recombiner {
   const RecombineOptions& options_;
   const mesh::TriangleTree& tree_;
   const double length_;
+  const bool large_;     // over coarse_max_faces: the split is exact (exact_split())
   const bool decimate_;  // coarsen by collapses alone (decimate()), not CGAL's remeshing
   std::vector<Polyline> polylines_;            // per interface
   Coarse coarse_;
@@ -1379,7 +1385,7 @@ JunctionMesh recombine_junction(const TriMesh& patch,
     if (length > 0 && length < first && length < kMinSecond * h) continue;
     if (length > 0 && !coarse && !options.decimate_large) continue;
     ++attempt;
-    result = Recombiner(patch, loops, options, tree, length, !coarse && length > 0).run();
+    result = Recombiner(patch, loops, options, tree, length, !coarse).run();
     result.stats.attempts = attempt;
     result.stats.edge_length = (length > 0 ? length : h) / 2;
     result.stats.mesher = "recombined";
