@@ -23,6 +23,7 @@
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
 #include <tbb/parallel_invoke.h>
+#include <tbb/parallel_sort.h>
 #include <tbb/task_arena.h>
 #include <tbb/task_group.h>
 
@@ -323,7 +324,8 @@ int64_t collapse_short_edges(ClosedMesh& m, double low, double high, int passes)
                             .squaredNorm();
       if (l2 < low2) candidates.emplace_back(l2, int32_t(h));
     }
-    std::sort(candidates.begin(), candidates.end());
+    // Keys are distinct (halfedge ties), so the parallel sort gives the one sorted order.
+    tbb::parallel_sort(candidates.begin(), candidates.end());
     int64_t collapsed = 0;
     // Length order visits the mesh in random order, so most of the time goes to cache misses;
     // the data of a candidate a few ahead is prefetched (a hint: it changes no result). Its face
@@ -757,6 +759,36 @@ class PendingTree {
   bool ready_ = false;
 };
 
+// A value computed by another worker while the caller goes on (see PendingTree).
+template <class T>
+class Pending {
+ public:
+  template <class F>
+  explicit Pending(F make) {
+    group_.run([this, make] { value_.emplace(make()); });
+  }
+  Pending(const Pending&) = delete;
+  Pending& operator=(const Pending&) = delete;
+  ~Pending() {
+    try {
+      group_.wait();
+    } catch (...) {
+    }
+  }
+  const T& get() {
+    if (!ready_) {
+      group_.wait();
+      ready_ = true;
+    }
+    return *value_;
+  }
+
+ private:
+  tbb::task_group group_;
+  std::optional<T> value_;
+  bool ready_ = false;
+};
+
 // The projection step of the isotropic remeshing: a vertex goes to the closest point of the
 // remeshing input among the triangles that face the same way as the vertex (its area-weighted
 // normal on the mesh being remeshed). CGAL's own projection takes the closest point of any
@@ -892,6 +924,39 @@ double enclosed_volume(const ClosedMesh& m) {
   return volume / 6;
 }
 
+// The indices 0..n-1 of `point(i)` in Z order (Morton code of the position on a 1024³ grid over
+// their bounding box, ties by index): queries of a tree in this order follow its layout, so they
+// hit the cache far more often than in mesh order. A fixed order: thread-count independent.
+template <class PointAt>
+std::vector<uint32_t> z_order(size_t n, PointAt&& point) {
+  Eigen::Vector3d lo = Eigen::Vector3d::Constant(std::numeric_limits<double>::infinity()), hi = -lo;
+  for (size_t i = 0; i < n; ++i) {
+    lo = lo.cwiseMin(point(i));
+    hi = hi.cwiseMax(point(i));
+  }
+  const Eigen::Vector3d scale = 1023.0 * (hi - lo).cwiseMax(1e-12).cwiseInverse();
+  auto spread = [](uint64_t x) {  // bit b of x to bit 3b
+    x &= 0x3FF;
+    x = (x | x << 16) & 0x30000FF;
+    x = (x | x << 8) & 0x300F00F;
+    x = (x | x << 4) & 0x30C30C3;
+    x = (x | x << 2) & 0x9249249;
+    return x;
+  };
+  std::vector<uint64_t> key(n);
+  tbb::parallel_for(tbb::blocked_range<size_t>(0, n, 8192), [&](const auto& range) {
+    for (size_t i = range.begin(); i != range.end(); ++i) {
+      const Eigen::Vector3d q = ((point(i) - lo).cwiseProduct(scale)).cwiseMax(0.0).cwiseMin(1023.0);
+      key[i] = (spread(uint64_t(q.x())) | spread(uint64_t(q.y())) << 1 |
+                spread(uint64_t(q.z())) << 2) << 32 | uint64_t(i);
+    }
+  });
+  tbb::parallel_sort(key.begin(), key.end());
+  std::vector<uint32_t> order(n);
+  for (size_t i = 0; i < n; ++i) order[i] = uint32_t(key[i]);
+  return order;
+}
+
 // Clearance of each vertex of m (the input, before smoothing): the distance along its outward
 // area-weighted normal to the first other triangle of the input (`tree`, the same surface),
 // capped at t_max; t_max where nothing is hit. Between kissing vessels this is the width of the
@@ -934,10 +999,101 @@ struct Distances {
   double to_max = 0, to_mean = 0, from_max = 0;
 };
 
+// The largest distance from a vertex of a surface to another, exactly the maximum of every
+// vertex's distance, with a fraction of the queries (AVM: 79k of 601k). A distance to a surface
+// is 1-Lipschitz: d(v) <= d(u) + |v - u|. Seeds are picked so that every vertex is within two
+// rings of one (greedy in index order) and queried; two sweeps over the neighbours carry the
+// bounds d(seed) + path length to the rings; a vertex whose bound stays below the seeds' maximum
+// cannot raise it and is not queried (a margin of 1e-9 mm covers the rounding of the bound), the
+// others are. The maximum is order-independent, so thread-count independent.
+//
+// The rings and seeds (the serial part, ~0.2 s on AVM's input) depend on the input only: they are
+// built beside the serial pre-pass and CGAL's first round.
+struct DistanceSeeds {
+  std::vector<int32_t> offset, neighbour;  // CSR: the targets of each vertex's halfedges
+  std::vector<char> seed;                  // per vertex
+  std::vector<int32_t> seeds;              // the seeds, ascending
+};
+
+DistanceSeeds distance_seeds(const PolygonSoup& soup) {
+  const size_t n = soup.points.size();
+  DistanceSeeds ds;
+  // Neighbours: the targets of each vertex's outgoing halfedges (its one-ring on a closed mesh;
+  // any neighbour list keeps the bounds valid).
+  ds.offset.assign(n + 1, 0);
+  ds.neighbour.resize(3 * soup.faces.size());
+  for (const auto& f : soup.faces)
+    for (size_t c = 0; c < f.size(); ++c) ++ds.offset[size_t(f[c]) + 1];
+  for (size_t v = 0; v < n; ++v) ds.offset[v + 1] += ds.offset[v];
+  {
+    std::vector<int32_t> fill(ds.offset.begin(), ds.offset.end() - 1);
+    for (const auto& f : soup.faces)
+      for (size_t c = 0; c < f.size(); ++c)
+        ds.neighbour[size_t(fill[size_t(f[c])]++)] = f[(c + 1) % f.size()];
+  }
+  std::vector<unsigned char> ring(n, 3);  // 0 seed, 1 and 2 its rings, 3 not reached yet
+  for (size_t v = 0; v < n; ++v) {
+    if (ring[v] != 3) continue;
+    ring[v] = 0;
+    ds.seeds.push_back(int32_t(v));
+    for (int32_t k = ds.offset[v]; k < ds.offset[v + 1]; ++k) {
+      const auto u = size_t(ds.neighbour[size_t(k)]);
+      if (ring[u] > 1) ring[u] = 1;
+      for (int32_t j = ds.offset[u]; j < ds.offset[u + 1]; ++j) {
+        const auto w = size_t(ds.neighbour[size_t(j)]);
+        if (ring[w] > 2) ring[w] = 2;
+      }
+    }
+  }
+  ds.seed.resize(n);
+  for (size_t v = 0; v < n; ++v) ds.seed[v] = ring[v] == 0;
+  return ds;
+}
+
+// max over the vertices of `soup` of the distance to `tree`'s surface; `ds`: its distance_seeds.
+double max_vertex_distance(const PolygonSoup& soup, const DistanceSeeds& ds,
+                           const TriangleTree& tree) {
+  const size_t n = soup.points.size();
+  std::vector<double> bound(n, std::numeric_limits<double>::infinity());
+  auto query_all = [&](const std::vector<int32_t>& queries) {
+    constexpr size_t kChunk = 1024;
+    const size_t chunks = (queries.size() + kChunk - 1) / kChunk;
+    std::vector<double> partial(chunks, 0);
+    tbb::parallel_for(size_t(0), chunks, [&](size_t c) {
+      double m = 0;
+      for (size_t i = c * kChunk; i < std::min(queries.size(), (c + 1) * kChunk); ++i) {
+        const auto v = size_t(queries[i]);
+        bound[v] = tree.distance(soup.points[v]);
+        m = std::max(m, bound[v]);
+      }
+      partial[c] = m;
+    });
+    return partial.empty() ? 0.0 : *std::max_element(partial.begin(), partial.end());
+  };
+  const double seeds_max = query_all(ds.seeds);
+  for (int sweep = 0; sweep < 2; ++sweep)
+    for (size_t v = 0; v < n; ++v) {
+      if (ds.seed[v]) continue;
+      double b = bound[v];
+      for (int32_t k = ds.offset[v]; k < ds.offset[v + 1]; ++k) {
+        const auto u = size_t(ds.neighbour[size_t(k)]);
+        b = std::min(b, bound[u] + (soup.points[v] - soup.points[u]).norm());
+      }
+      bound[v] = b;
+    }
+  std::vector<int32_t> rest;
+  for (size_t v = 0; v < n; ++v)
+    if (!ds.seed[v] && !(bound[v] + 1e-9 <= seeds_max)) rest.push_back(int32_t(v));
+  const double rest_max = query_all(rest);
+  spdlog::debug("conditioning: distance from the input: {} + {} of {} vertices queried",
+                ds.seeds.size(), rest.size(), n);
+  return std::max(seeds_max, rest_max);
+}
+
 // `in_tree`: the tree of `in`. The two directions run side by side, the one from the input with
 // the output's tree it builds.
 Distances sampled_distances(const PolygonSoup& out, const PolygonSoup& in,
-                            const TriangleTree& in_tree) {
+                            const TriangleTree& in_tree, const DistanceSeeds& in_seeds) {
   struct Partial {
     double max = 0, weighted = 0, weight = 0;
   };
@@ -969,19 +1125,33 @@ Distances sampled_distances(const PolygonSoup& out, const PolygonSoup& in,
   Partial to, from;
   tbb::parallel_invoke(
       [&] {
-        to = measure(in_tree, nv + out.faces.size(), [&](size_t i) {
+        const auto t0 = Clock::now();
+        auto sample = [&](size_t i) {
           if (i < nv) return std::pair{out.points[i], 0.0};
           const auto& f = out.faces[i - nv];
           const auto &a = out.points[size_t(f[0])], &b = out.points[size_t(f[1])],
                      &c = out.points[size_t(f[2])];
           return std::pair{Eigen::Vector3d((a + b + c) / 3), 0.5 * (b - a).cross(c - a).norm()};
+        };
+        // In Z order: the queries of the 1.2M-triangle input tree then mostly hit the cache
+        // (AVM: ~0.9 → ~0.65 CPU s). The mean's chunks follow that fixed order.
+        const size_t n = nv + out.faces.size();
+        std::vector<std::pair<Eigen::Vector3d, double>> samples(n);
+        tbb::parallel_for(tbb::blocked_range<size_t>(0, n, 8192), [&](const auto& range) {
+          for (size_t i = range.begin(); i != range.end(); ++i) samples[i] = sample(i);
         });
+        const std::vector<uint32_t> order =
+            z_order(n, [&](size_t i) -> const Eigen::Vector3d& { return samples[i].first; });
+        to = measure(in_tree, n, [&](size_t i) { return samples[order[i]]; });
+        spdlog::debug("conditioning: distance to the input: {:.3f} s", since(t0));
       },
       [&] {
+        const auto t0 = Clock::now();
         const TriangleTree out_tree(out);
-        from = measure(out_tree, in.points.size(), [&](size_t i) {
-          return std::pair{in.points[i], 0.0};
-        });
+        const auto t1 = Clock::now();
+        from.max = max_vertex_distance(in, in_seeds, out_tree);
+        spdlog::debug("conditioning: distance from the input: tree {:.3f} s, queries {:.3f} s",
+                      std::chrono::duration<double>(t1 - t0).count(), since(t1));
       });
   return {to.max, to.weight > 0 ? to.weighted / to.weight : 0, from.max};
 }
@@ -1122,6 +1292,8 @@ Result run_in_arena(const PolygonSoup& surface, const Options& options,
     s.seconds_clearance = since(t);
     cpu_mark("clearance");
   }
+  // Built on another worker while smoothing, the pre-pass and CGAL's first round run.
+  Pending<DistanceSeeds> in_seeds([&input] { return distance_seeds(input); });
   SurfaceMesh sm;
   PolygonSoup out;  // to_soup(sm) when it has faces (sm unchanged since)
   for (size_t attempt = 0;; ++attempt) {
@@ -1219,21 +1391,31 @@ Result run_in_arena(const PolygonSoup& surface, const Options& options,
   context.progress(0.85, "distance to input");
   if (out.faces.empty()) out = to_soup(sm);
   mesh::Report out_topology;
+  bool out_sphere = false;
+  const DistanceSeeds& seeds = in_seeds.get();  // waited for here, on this thread
   Distances d;
   double seconds_topology = 0;
   tbb::parallel_invoke(
       [&] {
+        // Fast path as for the input: the halfedge build proves a closed oriented manifold
+        // sphere without degenerate faces (every point used); mesh::report only for the message.
         const auto t = Clock::now();
-        out_topology = topology(out);
+        ClosedMeshDefects out_defects;
+        const ClosedMesh built = build_closed_mesh(out, out_defects);
+        out_sphere = out_defects.sphere() && built.live_vertices == int64_t(out.points.size());
+        if (!out_sphere) out_topology = topology(out);
         seconds_topology = since(t);
       },
       [&] {
         const auto t = Clock::now();
-        d = sampled_distances(out, input, *in_tree);
+        d = sampled_distances(out, input, *in_tree, seeds);
         s.seconds_distance = since(t);
       },
       [&] { result.mesh = mesh::to_trimesh(out); });
-  expect_sphere(out_topology, "remeshed surface", true);
+  if (!out_sphere) {
+    expect_sphere(out_topology, "remeshed surface", true);
+    throw InternalError(kStage, "remeshed surface is not a closed oriented 2-manifold sphere");
+  }
   s.seconds_self_intersections += seconds_topology;
   s.seconds_checks += s.seconds_self_intersections + s.seconds_distance;
   s.hausdorff_to_input = d.to_max;
