@@ -77,6 +77,27 @@ TEST_P(PipelineOnRealData, EveryStageRunsAndTheMeshKeepsItsInvariants) {
   RecordProperty("endpoints", endpoints);
 }
 
+// Default parameters (MIQ, patches it cannot mesh recombined into quads): the bounds of issue 7
+// on every real input — quad ratio ≥ 0.95, mean quad angle deviation ≤ 10°, nothing inverted or
+// crossing, one closed genus-0 surface.
+TEST_P(PipelineOnRealData, DefaultParametersGiveAQuadMeshWithinTheBounds) {
+  ANGIOMESH_REQUIRE_SHARED_DATA(data);
+  const auto result = pipeline::run({data / GetParam(), nullptr}, pipeline::Params{});
+  ASSERT_EQ(result.last_stage, "assembly");
+  ASSERT_TRUE(result.mesh);
+  const auto whole = mesh::report(*result.mesh, nullptr, {.self_intersections = false});
+  EXPECT_TRUE(whole.closed && whole.manifold && whole.oriented) << GetParam();
+  EXPECT_EQ(whole.components, 1) << GetParam();
+  EXPECT_EQ(whole.genus, 0) << GetParam();
+  EXPECT_EQ(whole.inverted_faces, 0) << GetParam();
+  EXPECT_EQ(result.stages.back().stats["self_intersections"].get<int64_t>(), 0) << GetParam();
+  EXPECT_GE(whole.quad_ratio, 0.95) << GetParam();
+  EXPECT_LE(whole.angle_deviation_mean, 10.0) << GetParam();
+  std::printf("%s, default parameters: %zu faces, quad ratio %.3f, mean angle deviation %.2f°\n",
+              GetParam(), result.mesh->faces.size(), whole.quad_ratio,
+              whole.angle_deviation_mean);
+}
+
 INSTANTIATE_TEST_SUITE_P(Shared, PipelineOnRealData,
                          ::testing::Values("vmtk-aorta-mra/aorta-surface-open-ends.stl",
                                            "vmtk-aorta-mra/aorta.mha",

@@ -902,7 +902,12 @@ class Recombiner {
     for (auto v : m.vertices()) rest_.push_back(to_eigen(m.point(v)));
     // On the patch's own triangles the quads are h/2: twice the steps for the same reach
     // (aorta.mha's 11.9k-triangle patch: 11.45° after 20 steps, 10.81° after 40).
-    const int steps = options_.smoothing_iterations * (length_ > 0 ? 1 : 2);
+    // On a large patch (the exact split) each step goes kOverRelaxation times as far, and its own
+    // triangles get 1.5× the steps instead of 2× (AVM's nidus, 512k quads: 40 plain steps 10.05°,
+    // 30 over-relaxed 9.78°, 20 over-relaxed 10.00°). The Jacobian floor of every move still holds.
+    const double relaxation = exact_split() ? kOverRelaxation : 1.0;
+    const int steps = length_ > 0 ? options_.smoothing_iterations
+                                  : options_.smoothing_iterations * (exact_split() ? 3 : 4) / 2;
     // Vertices in colour classes, no two of a class on one quad (greedy, index order): a class
     // moves in parallel, each vertex reading only other classes' positions, so a step is the
     // same as moving them one after the other in class order, whatever the thread count.
@@ -927,7 +932,7 @@ class Recombiner {
         if (n == 0) continue;
         const Vector3d& normal = normal_[size_t(v.idx())];
         const Vector3d p = to_eigen(m.point(v));
-        Vector3d step = target / double(n) - p;
+        Vector3d step = relaxation * (target / double(n) - p);
         step -= step.dot(normal) * normal;
         try_move(v, project ? tree_.closest_point(p + step, &normal) : Vector3d(p + step));
         }
@@ -1307,6 +1312,7 @@ class Recombiner {
 
   static constexpr double kMinJacobian = 0.2;      // a move may not bring a corner below this
   static constexpr int kProjectEvery = 4;
+  static constexpr double kOverRelaxation = 1.8;  // the smoothing step on a large patch
   static constexpr int kUntangleRounds = 10;
   static constexpr int kCrossingRounds = 10;
   static constexpr double kMaxCoarseCrossings = 0.01;
