@@ -115,7 +115,8 @@ void check_patch(const TriMesh& patch, const std::vector<std::vector<int32_t>>& 
 
 // patch_internal.h.
 std::string quad_patch_failure(const PolyMesh& m, const std::vector<std::vector<int32_t>>& boundary,
-                               int64_t k, int64_t other_faces, int64_t inverted_faces) {
+                               int64_t k, int64_t other_faces, int64_t inverted_faces,
+                               bool concave_counted) {
   if (m.n_faces() == 0) return "the quad mesh is empty (h too large for the patch?)";
   for (auto v : m.vertices())
     if (!m.is_manifold(v)) return "the quad mesh is not manifold at vertex " + std::to_string(v.idx());
@@ -133,7 +134,8 @@ std::string quad_patch_failure(const PolyMesh& m, const std::vector<std::vector<
            " faces are inverted (scaled Jacobian ≤ 0 against the patch normal)";
   // A concave quad passes the test against the patch normal; the final mesh's report (a corner
   // with scaled Jacobian ≤ 0 against the quad's own Newell normal) would reject it.
-  if (const auto concave = mesh::report(mesh::to_soup(m), nullptr, {false}).inverted_faces;
+  if (const auto concave =
+          concave_counted ? 0 : mesh::report(mesh::to_soup(m), nullptr, {false}).inverted_faces;
       concave > 0)
     return std::to_string(concave) + " quads are concave or inverted (a corner's scaled "
            "Jacobian ≤ 0 against the quad's normal)";

@@ -92,7 +92,10 @@ void check_patch(const TriMesh& patch, const std::vector<std::vector<int32_t>>& 
 // by the caller), inverted faces (`inverted_faces`, against the patch normal, counted by the
 // caller), concave quads, or `boundary` (per loop, the mesh's vertices on it in order) not exactly
 // the mesh's boundary with ≥ 3 vertices per loop. The first failed check, in that order.
+// `concave_counted`: the caller's inverted_faces already count the quads concave about their own
+// (Newell) normal, so the final mesh report's test need not run again.
 std::string quad_patch_failure(const PolyMesh& m, const std::vector<std::vector<int32_t>>& boundary,
-                               int64_t k, int64_t other_faces, int64_t inverted_faces);
+                               int64_t k, int64_t other_faces, int64_t inverted_faces,
+                               bool concave_counted = false);
 
 }  // namespace angiomesh::junctions

@@ -906,6 +906,9 @@ class Recombiner {
     // triangles get 1.5× the steps instead of 2× (AVM's nidus, 512k quads: 40 plain steps 10.05°,
     // 30 over-relaxed 9.78°, 20 over-relaxed 10.00°). The Jacobian floor of every move still holds.
     const double relaxation = exact_split() ? kOverRelaxation : 1.0;
+    // (There the projection is a quarter of the smoothing's time; every 8th step instead of every
+    // 4th: the same 9.78° on the nidus, Hausdorff 0.680 against 0.673 mm, 7.2 s against 8.4 s.)
+    const int project_every = exact_split() ? 2 * kProjectEvery : kProjectEvery;
     const int steps = length_ > 0 ? options_.smoothing_iterations
                                   : options_.smoothing_iterations * (exact_split() ? 3 : 4) / 2;
     // Vertices in colour classes, no two of a class on one quad (greedy, index order): a class
@@ -916,7 +919,7 @@ class Recombiner {
       // Steps in the tangent plane, projected onto the patch every kProjectEvery steps and at the
       // end (the projection is most of a step's cost; a tangential step of a fraction of h leaves
       // the surface by its square).
-      const bool project = (iteration + 1) % kProjectEvery == 0 || iteration + 1 == steps;
+      const bool project = (iteration + 1) % project_every == 0 || iteration + 1 == steps;
       for (const auto& members : classes)
         tbb::parallel_for(tbb::blocked_range<size_t>(0, members.size(), 512),
                           [&](const tbb::blocked_range<size_t>& range) {
@@ -1212,11 +1215,18 @@ class Recombiner {
     // corner.
     const Vector3d& n = fine_face_normal_[size_t(f)];
     const Vector3d own = (p[2] - p[0]).cross(p[3] - p[1]).normalized();
+    // Edge k runs from corner k to k + 1; corner k's two edges are k and k − 1 (reversed).
+    std::array<Vector3d, 4> e;
+    std::array<double, 4> length;
+    for (size_t k = 0; k < 4; ++k) {
+      e[k] = p[(k + 1) % 4] - p[k];
+      length[k] = e[k].norm();
+    }
     double worst = 1;
     for (size_t i = 0; i < 4; ++i) {
-      const Vector3d next = p[(i + 1) % 4] - p[i], prev = p[(i + 3) % 4] - p[i];
-      const double len = next.norm() * prev.norm();
-      const Vector3d c = next.cross(prev);
+      const size_t before = (i + 3) % 4;
+      const double len = length[i] * length[before];
+      const Vector3d c = e[before].cross(e[i]);  // next × prev = e_i × (−e_{i−1})
       worst = std::min({worst, len > 0 ? c.dot(n) / len : -1.0, len > 0 ? c.dot(own) / len : -1.0});
     }
     return worst;
@@ -1268,7 +1278,9 @@ class Recombiner {
     s.vertices = int64_t(m.n_vertices());
     for (auto v : m.vertices())
       s.irregular_vertices += !m.is_boundary(v) && m.valence(v) != 4;
-    fail(quad_patch_failure(m, out_.boundary, int64_t(loops_.size()), 0, s.inverted_faces));
+    // min_jacobian tests every corner against the quad's own normal too: concave quads are in
+    // inverted_faces.
+    fail(quad_patch_failure(m, out_.boundary, int64_t(loops_.size()), 0, s.inverted_faces, true));
     if (!out_.failure.empty()) return;
     s.hausdorff = hausdorff();
     // Coarse triangles 2h long cut off what is narrower than they are (a spike, a short stub):
