@@ -151,14 +151,19 @@ nlohmann::json run_case(const std::string& name, const std::filesystem::path& da
     if (!std::filesystem::exists(input.path))
       return {{"case", name}, {"skipped", "not found: " + input.path.string()}};
   }
-  std::shared_ptr<const Volume> normalized;
+  // Only the artifacts the report needs after the run are kept, and the volume not at all (it
+  // is normalised again for the ITK comparison): an artifact held here stays mapped while the
+  // later stages run, so they fault in fresh pages for what they allocate instead of reusing
+  // its — on AVM the normalised volume made conditioning and the skeleton 1.5–4 s slower each
+  // than in `angiomesh run` (conditioning 7.1–7.8 s against 5.3–5.7 s, skeleton 7.5–9.3 s
+  // against 5.0–5.2 s).
+  const bool tubes_wanted = until.empty() || until == "tubes" || until == "assembly";
   std::shared_ptr<const PolygonSoup> isosurface, conditioned, segmented, tubes;
   pipeline::Callbacks callbacks;
   callbacks.artifact = [&](const pipeline::Artifact& a) {
-    if (a.stage == "volume") normalized = a.volume;
-    if (a.stage == "isosurface") isosurface = a.mesh;
-    if (a.stage == "conditioning") conditioned = a.mesh;
-    if (a.stage == "segmentation") segmented = a.mesh;
+    if (tubes_wanted && a.stage == "isosurface") isosurface = a.mesh;
+    if (tubes_wanted && a.stage == "conditioning") conditioned = a.mesh;
+    if (with_global_miq && a.stage == "segmentation") segmented = a.mesh;
     if (a.stage == "tubes") tubes = a.mesh;
   };
   pipeline::RunOptions options;
@@ -200,9 +205,19 @@ nlohmann::json run_case(const std::string& name, const std::filesystem::path& da
       if (st.name == "conditioning") h = st.stats["target_edge_length"].get<double>();
     report["global_miq"] = global_miq(*segmented, h);
   }
-  if (with_itk && normalized)
-    report["itk_fast_marching"] =
-        compare_with_itk(*normalized, result.stages.at(1), params, repeat);
+  if (with_itk && result.stages.size() > 1) {
+    std::shared_ptr<const Volume> normalized;
+    pipeline::Callbacks volume_only;
+    volume_only.artifact = [&](const pipeline::Artifact& a) {
+      if (a.stage == "volume") normalized = a.volume;
+    };
+    pipeline::RunOptions first;
+    first.until = "volume";
+    pipeline::run(input, params, first, volume_only);
+    if (normalized)
+      report["itk_fast_marching"] =
+          compare_with_itk(*normalized, result.stages.at(1), params, repeat);
+  }
   return report;
 }
 
