@@ -1435,7 +1435,7 @@ TEST(Recombine, LargePatchesKeepTheirInterfaceVerticesAndCrossNothing) {
       EXPECT_EQ(rep.euler_characteristic, 2 - int64_t(loops.size())) << name;
       EXPECT_LE(r.stats.faces - r.stats.quads, interface_edges) << name;
       // Decimated, the interfaces keep their edges of h beside coarse triangles of 2h: on a
-      // patch this small the skewed rim dominates (19.8–23.3° here; AVM's nidus 11.7°).
+      // patch this small the skewed rim dominates (20.0–23.5° here; AVM's nidus 11.3°).
       EXPECT_LT(rep.angle_deviation_mean, decimate ? 25.0 : 15.0) << name;
       if (decimate)
         EXPECT_LT(r.stats.quads, own_quads) << name;

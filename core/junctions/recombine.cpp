@@ -248,11 +248,13 @@ class Recombiner {
     return box;
   }
 
-  // Whether collapsing pq's source p into its target q (which stays where it is) leaves the
-  // triangles that p's other triangles become turned the same way as before and crossing no
-  // triangle of the mesh: the mesh report's exact test on them and the triangles whose boxes
-  // meet theirs (`boxes`: per coarse face).
-  bool collapse_keeps_apart(Halfedge pq, const std::vector<Eigen::AlignedBox3d>& boxes) const {
+  // Whether collapsing pq's source p into its target q (which stays where it is) keeps the
+  // triangles that p's others become turned by less than acos(min_turn) (0: the same way), with
+  // no edge from q longer than √longest2, and crossing no triangle: the mesh report's exact test
+  // on them and the triangles `near(box, take)` offers (take(f) for each whose box may meet
+  // `box`; p's own triangles and removed ones are dropped here).
+  template <class Near>
+  bool collapse_keeps_apart(Halfedge pq, double min_turn, double longest2, Near&& near) const {
     const auto p = coarse_.source(pq), q = coarse_.target(pq);
     const auto gone0 = coarse_.face(pq), gone1 = coarse_.face(coarse_.opposite(pq));
     PolygonSoup soup;
@@ -268,27 +270,27 @@ class Recombiner {
       if (f == Coarse::null_face()) continue;
       star.push_back(f);
       if (f == gone0 || f == gone1) continue;
+      std::array<Vector3d, 3> c;
       std::vector<int32_t> face;
-      std::array<Vector3d, 3> corner;
       int k = 0;
       for (auto v : CGAL::vertices_around_face(coarse_.halfedge(f), coarse_)) {
-        corner[size_t(k++)] = point(v == p ? q : v);
-        face.push_back(id(v == p ? q : v));
+        const auto w = v == p ? q : v;
+        c[size_t(k++)] = point(w);
+        face.push_back(id(w));
+        if (v != p && (point(v) - point(q)).squaredNorm() > longest2) return false;
       }
-      const Vector3d before = area_normal(f);
-      if ((corner[1] - corner[0]).cross(corner[2] - corner[0]).dot(before) <= 0) return false;
-      for (const auto& c : corner) box.extend(c);
+      const Vector3d before = area_normal(f), after = (c[1] - c[0]).cross(c[2] - c[0]);
+      if (!(after.dot(before) > min_turn * after.norm() * before.norm())) return false;
+      for (const auto& x : c) box.extend(x);
       soup.faces.push_back(std::move(face));
     }
     const size_t moved = soup.faces.size();
-    for (auto f : coarse_.faces()) {
-      if (!boxes[f.idx()].intersects(box) ||
-          std::find(star.begin(), star.end(), f) != star.end())
-        continue;
+    near(box, [&](Coarse::Face_index f) {
+      if (coarse_.is_removed(f) || std::find(star.begin(), star.end(), f) != star.end()) return;
       std::vector<int32_t> face;
       for (auto v : CGAL::vertices_around_face(coarse_.halfedge(f), coarse_)) face.push_back(id(v));
       soup.faces.push_back(std::move(face));
-    }
+    });
     for (const auto& [a, b] : mesh::self_intersecting_pairs(soup))
       if (size_t(a) < moved) return false;
     return true;
@@ -329,53 +331,20 @@ class Recombiner {
 
     // Whether p → q (p removed, q kept where it is) passes every test but the link condition.
     const auto acceptable = [&](Halfedge pq) {
-      const auto p = coarse_.source(pq), q = coarse_.target(pq);
-      if (CGAL::is_border(p, coarse_)) return false;
-      const auto gone0 = coarse_.face(pq), gone1 = coarse_.face(coarse_.opposite(pq));
-      PolygonSoup soup;
-      std::unordered_map<uint32_t, int32_t> index;
-      const auto id = [&](Coarse::Vertex_index v) {
-        const auto [at, added] = index.emplace(uint32_t(v.idx()), int32_t(soup.points.size()));
-        if (added) soup.points.push_back(point(v));
-        return at->second;
-      };
-      Eigen::AlignedBox3d box;
+      if (CGAL::is_border(coarse_.source(pq), coarse_)) return false;
       ++search;
-      for (auto f : CGAL::faces_around_target(coarse_.opposite(pq), coarse_)) {
-        if (f == Coarse::null_face()) continue;
-        stamp[f.idx()] = search;
-        if (f == gone0 || f == gone1) continue;
-        std::array<Vector3d, 3> c;
-        std::vector<int32_t> face;
-        int k = 0;
-        for (auto v : CGAL::vertices_around_face(coarse_.halfedge(f), coarse_)) {
-          const auto w = v == p ? q : v;
-          c[size_t(k++)] = point(w);
-          face.push_back(id(w));
-          if (v != p && (point(v) - point(q)).squaredNorm() > longest2) return false;
-        }
-        const Vector3d before = area_normal(f), after = (c[1] - c[0]).cross(c[2] - c[0]);
-        if (!(after.dot(before) > min_turn * after.norm() * before.norm())) return false;
-        for (const auto& x : c) box.extend(x);
-        soup.faces.push_back(std::move(face));
-      }
-      const size_t moved = soup.faces.size();
-      cells(box, [&](int64_t key) {
-        const auto it = grid.find(key);
-        if (it == grid.end()) return;
-        for (const uint32_t i : it->second) {
-          const Coarse::Face_index f(i);
-          if (stamp[i] == search || coarse_.is_removed(f) || !boxes[i].intersects(box)) continue;
-          stamp[i] = search;
-          std::vector<int32_t> face;
-          for (auto v : CGAL::vertices_around_face(coarse_.halfedge(f), coarse_))
-            face.push_back(id(v));
-          soup.faces.push_back(std::move(face));
-        }
+      return collapse_keeps_apart(pq, min_turn, longest2, [&](const Eigen::AlignedBox3d& box,
+                                                              auto&& take) {
+        cells(box, [&](int64_t key) {
+          const auto it = grid.find(key);
+          if (it == grid.end()) return;
+          for (const uint32_t i : it->second)
+            if (stamp[i] != search && boxes[i].intersects(box)) {
+              stamp[i] = search;  // filed in several cells
+              take(Coarse::Face_index(i));
+            }
+        });
       });
-      for (const auto& [a, b] : mesh::self_intersecting_pairs(soup))
-        if (size_t(a) < moved) return false;
-      return true;
     };
 
     using Entry = std::pair<double, uint32_t>;  // squared length, edge
@@ -464,7 +433,11 @@ class Recombiner {
             const double length = (point(q) - point(p)).squaredNorm();
             if (length < shortest &&
                 CGAL::Euler::does_satisfy_link_condition(coarse_.edge(pq), coarse_) &&
-                collapse_keeps_apart(pq, boxes)) {
+                collapse_keeps_apart(pq, 0.0, std::numeric_limits<double>::infinity(),
+                                     [&](const Eigen::AlignedBox3d& box, auto&& take) {
+                                       for (auto f : coarse_.faces())
+                                         if (boxes[f.idx()].intersects(box)) take(f);
+                                     })) {
               shortest = length;
               best = pq;
             }

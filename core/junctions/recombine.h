@@ -55,7 +55,7 @@ struct RecombineOptions {
   bool decimate_large = false;  // such a patch is first coarsened by edge collapses alone (its
                                 // own vertices, no crossing made; quads of about h): ~2.7× fewer
                                 // quads and faster, but corners further off 90° (AVM's nidus:
-                                // 188k quads at 11.7° against 512k at 10.1°)
+                                // 188k quads at 11.3° against 512k at 9.8°)
 };
 
 // `loops` as for mesh_junction: the patch's boundary loops, each in the direction of its boundary
