@@ -767,8 +767,8 @@ class Recombiner {
           const auto worst = [&](size_t first) {
             double w = 1;
             for (size_t i = first; i + 2 <= first + (to - from - 1); i += 2)
-              w = std::min(w, corner_jacobian({point_at(rim[i + 1]), point_at(rim[i + 2]),
-                                               point_at(c), point_at(rim[i])}, n));
+              w = std::min(w, corner_jacobian({position(rim[i + 1]), position(rim[i + 2]),
+                                               position(c), position(rim[i])}, n));
             return w;
           };
           if (worst(from + 1) > worst(from)) {
@@ -806,8 +806,6 @@ class Recombiner {
       out_.stats.boundary_vertices += int64_t(keyed.size());
     }
   }
-
-  Vector3d point_at(int32_t v) const { return position(v); }
 
   // The smallest corner scaled Jacobian of the quad p against n.
   static double corner_jacobian(const std::array<Vector3d, 4>& p, const Vector3d& n) {
