@@ -301,6 +301,13 @@ const PhantomPatches& tree_patches() {
   return patches;
 }
 
+// A patch's own mean edge length (the pipeline's h for a phantom's patches).
+double mean_edge_length(const TriMesh& m) {
+  double length = 0;
+  for (auto e : m.edges()) length += m.calc_edge_length(e);
+  return length / double(m.n_edges());
+}
+
 // ---- Checks shared by the tests ----
 
 // |sin 2φ| for the angle φ between unit vectors a and b: 0 when a cross through a contains b.
@@ -360,6 +367,17 @@ struct NamedPatch {
   std::string name;
   TriMesh mesh;
 };
+
+// The tree phantom's junctions, then its caps, named.
+std::vector<NamedPatch> named_tree_patches() {
+  const auto& patches = tree_patches();
+  std::vector<NamedPatch> all;
+  for (size_t i = 0; i < patches.junctions.size(); ++i)
+    all.push_back({"junction " + std::to_string(i), patches.junctions[i]});
+  for (size_t i = 0; i < patches.caps.size(); ++i)
+    all.push_back({"cap " + std::to_string(i), patches.caps[i]});
+  return all;
+}
 
 std::vector<NamedPatch> built_patches() {
   return {{"hemisphere", hemisphere(12)},
@@ -688,11 +706,7 @@ bool has_singularity_next_to_an_interface(const TriMesh& m) {
 TEST(Parametrisation, TreePhantomsJunctionsAndCapsAreIntegerGridMaps) {
   const auto& patches = tree_patches();
   ASSERT_FALSE(patches.junctions.empty());
-  std::vector<NamedPatch> all;
-  for (size_t i = 0; i < patches.junctions.size(); ++i)
-    all.push_back({"junction " + std::to_string(i), patches.junctions[i]});
-  for (size_t i = 0; i < patches.caps.size(); ++i)
-    all.push_back({"cap " + std::to_string(i), patches.caps[i]});
+  const std::vector<NamedPatch> all = named_tree_patches();
   int64_t fold_free = 0;
   for (const auto& p : all) {
     const TriMesh& m = p.mesh;
@@ -1037,12 +1051,7 @@ TEST(JunctionMesher, BuiltPatchesBecomeValidQuadMeshes) {
 // The phantom's patches come from the whole upstream chain; a patch the method cannot mesh must
 // say why (the pipeline then falls back), and most must succeed.
 TEST(JunctionMesher, TreePhantomsJunctionsAndCapsBecomeValidQuadMeshesOrSayWhyNot) {
-  const auto& patches = tree_patches();
-  std::vector<NamedPatch> all;
-  for (size_t i = 0; i < patches.junctions.size(); ++i)
-    all.push_back({"junction " + std::to_string(i), patches.junctions[i]});
-  for (size_t i = 0; i < patches.caps.size(); ++i)
-    all.push_back({"cap " + std::to_string(i), patches.caps[i]});
+  const std::vector<NamedPatch> all = named_tree_patches();
   int64_t valid = 0;
   for (const auto& p : all) {
     const double h = bbox_diagonal(p.mesh) / 10;
@@ -1339,17 +1348,10 @@ TEST(Recombine, BuiltPatchesBecomeValidQuadMeshes) {
 }
 
 TEST(Recombine, TreePhantomsJunctionsAndCapsBecomeValidQuadMeshes) {
-  const auto& patches = tree_patches();
-  std::vector<NamedPatch> all;
-  for (size_t i = 0; i < patches.junctions.size(); ++i)
-    all.push_back({"junction " + std::to_string(i), patches.junctions[i]});
-  for (size_t i = 0; i < patches.caps.size(); ++i)
-    all.push_back({"cap " + std::to_string(i), patches.caps[i]});
+  const std::vector<NamedPatch> all = named_tree_patches();
   for (const auto& p : all) {
     // The patches' own edge length (the pipeline's h): coarse triangles at 2h.
-    double length = 0;
-    for (auto e : p.mesh.edges()) length += p.mesh.calc_edge_length(e);
-    const double h = length / double(p.mesh.n_edges());
+    const double h = mean_edge_length(p.mesh);
     expect_valid_recombined_mesh(p.name, p.mesh, check_recombined(p.mesh, h), h);
   }
 }
@@ -1403,9 +1405,7 @@ TEST(Recombine, LargePatchesKeepTheirInterfaceVerticesAndCrossNothing) {
   const auto& patches = tree_patches();
   for (size_t i = 0; i < patches.junctions.size(); ++i) {
     const TriMesh& m = patches.junctions[i];
-    double length = 0;
-    for (auto e : m.edges()) length += m.calc_edge_length(e);
-    const double h = length / double(m.n_edges());
+    const double h = mean_edge_length(m);
     const auto loops = junctions::boundary_loops(m);
     int64_t own_quads = 0;
     for (const bool decimate : {false, true}) {
