@@ -924,39 +924,6 @@ double enclosed_volume(const ClosedMesh& m) {
   return volume / 6;
 }
 
-// The indices 0..n-1 of `point(i)` in Z order (Morton code of the position on a 1024³ grid over
-// their bounding box, ties by index): queries of a tree in this order follow its layout, so they
-// hit the cache far more often than in mesh order. A fixed order: thread-count independent.
-template <class PointAt>
-std::vector<uint32_t> z_order(size_t n, PointAt&& point) {
-  Eigen::Vector3d lo = Eigen::Vector3d::Constant(std::numeric_limits<double>::infinity()), hi = -lo;
-  for (size_t i = 0; i < n; ++i) {
-    lo = lo.cwiseMin(point(i));
-    hi = hi.cwiseMax(point(i));
-  }
-  const Eigen::Vector3d scale = 1023.0 * (hi - lo).cwiseMax(1e-12).cwiseInverse();
-  auto spread = [](uint64_t x) {  // bit b of x to bit 3b
-    x &= 0x3FF;
-    x = (x | x << 16) & 0x30000FF;
-    x = (x | x << 8) & 0x300F00F;
-    x = (x | x << 4) & 0x30C30C3;
-    x = (x | x << 2) & 0x9249249;
-    return x;
-  };
-  std::vector<uint64_t> key(n);
-  tbb::parallel_for(tbb::blocked_range<size_t>(0, n, 8192), [&](const auto& range) {
-    for (size_t i = range.begin(); i != range.end(); ++i) {
-      const Eigen::Vector3d q = ((point(i) - lo).cwiseProduct(scale)).cwiseMax(0.0).cwiseMin(1023.0);
-      key[i] = (spread(uint64_t(q.x())) | spread(uint64_t(q.y())) << 1 |
-                spread(uint64_t(q.z())) << 2) << 32 | uint64_t(i);
-    }
-  });
-  tbb::parallel_sort(key.begin(), key.end());
-  std::vector<uint32_t> order(n);
-  for (size_t i = 0; i < n; ++i) order[i] = uint32_t(key[i]);
-  return order;
-}
-
 // Clearance of each vertex of m (the input, before smoothing): the distance along its outward
 // area-weighted normal to the first other triangle of the input (`tree`, the same surface),
 // capped at t_max; t_max where nothing is hit. Between kissing vessels this is the width of the
@@ -1141,7 +1108,7 @@ Distances sampled_distances(const PolygonSoup& out, const PolygonSoup& in,
           for (size_t i = range.begin(); i != range.end(); ++i) samples[i] = sample(i);
         });
         const std::vector<uint32_t> order =
-            z_order(n, [&](size_t i) -> const Eigen::Vector3d& { return samples[i].first; });
+            mesh::z_order(n, [&](size_t i) -> const Eigen::Vector3d& { return samples[i].first; });
         to = measure(in_tree, n, [&](size_t i) { return samples[order[i]]; });
         spdlog::debug("conditioning: distance to the input: {:.3f} s", since(t0));
       },

@@ -675,19 +675,48 @@ class Recombiner {
     for (auto f : coarse_.faces())
       for (auto h : CGAL::halfedges_around_face(coarse_.halfedge(f), coarse_))
         vertex_normal[coarse_.target(h).idx()] += face_normal_[f.idx()];
-    boundary_.assign(nv, 0);
-    for (auto v : coarse_.vertices()) {
-      m.add_vertex(OpenMesh::Vec3d(coarse_.point(v).x(), coarse_.point(v).y(),
-                                   coarse_.point(v).z()));
-      normal_.push_back(vertex_normal[v.idx()].normalized());
-      boundary_[v.idx()] = loop_of_[v.idx()] >= 0;
+    boundary_.clear();
+    new_point_.clear();
+    // Output vertices are numbered as the elements first use them (coarse corners, midpoints,
+    // centres alike), so a quad's corners lie close together in memory: the smoothing and the
+    // checks below read each quad's corners millions of times (on AVM's nidus the smoothing was
+    // mostly waiting for memory with coarse vertices, midpoints and centres in three far-apart
+    // ranges).
+    // The elements in Z order (of their first corner) for the same reason: CGAL's remeshing
+    // leaves the coarse faces in no spatial order.
+    {
+      const auto order = mesh::z_order(elements_.size(), [&](size_t i) {
+        return point(coarse_.source(elements_[i][0]));
+      });
+      std::vector<std::vector<Halfedge>> sorted;
+      sorted.reserve(elements_.size());
+      for (const uint32_t i : order) sorted.push_back(std::move(elements_[i]));
+      elements_.swap(sorted);
     }
+    std::vector<int32_t> vertex_id(nv, -1);
+    const auto corner_id = [&](Coarse::Vertex_index v) {
+      if (vertex_id[v.idx()] < 0)
+        vertex_id[v.idx()] = add_vertex(point(v), vertex_normal[v.idx()].normalized(),
+                                        loop_of_[v.idx()] >= 0, false);
+      return vertex_id[v.idx()];
+    };
     // Where the split is exact (a patch over coarse_max_faces) the interface edges stay whole:
     // the tubes then meet the junction at the interface's own vertices, as if it had kept its
     // triangles (at h/2 a short tube beside it would have to halve its rings; AVM's tube 98,
     // 2.4 mm long, inverted).
     const bool whole_border = exact_split();
-    std::vector<int32_t> midpoint(coarse_.number_of_edges(), -1);
+    struct Midpoint {
+      Vector3d p, n;
+      int32_t id = -1;  // the output vertex, once an element uses it
+      bool exists = false;
+    };
+    std::vector<Midpoint> midpoint(coarse_.number_of_edges());
+    const auto midpoint_id = [&](Coarse::Edge_index e) {
+      Midpoint& mid = midpoint[e.idx()];
+      if (!mid.exists) return int32_t(-1);
+      if (mid.id < 0) mid.id = add_vertex(mid.p, mid.n, coarse_.is_border(e), true);
+      return mid.id;
+    };
     for (auto e : coarse_.edges()) {
       if (diagonal_[e.idx()] || (whole_border && coarse_.is_border(e))) continue;
       const auto h = coarse_.halfedge(e);
@@ -707,7 +736,7 @@ class Recombiner {
         p = 0.5 * (point(a) + point(b));  // on the coarse mesh; projected below (on the
                                           // patch's own triangles: on the patch already)
       }
-      midpoint[e.idx()] = add_vertex(p, n, coarse_.is_border(e));
+      midpoint[e.idx()] = {p, n, -1, true};
     }
     for (const auto& element : elements_) {
       Vector3d centre = Vector3d::Zero(), n = Vector3d::Zero();
@@ -728,8 +757,8 @@ class Recombiner {
       std::vector<int32_t> rim;
       size_t start = 0;
       for (auto h : element) {
-        rim.push_back(int32_t(coarse_.source(h).idx()));
-        if (const int32_t mid = midpoint[coarse_.edge(h).idx()]; mid >= 0) {
+        rim.push_back(corner_id(coarse_.source(h)));
+        if (const int32_t mid = midpoint_id(coarse_.edge(h)); mid >= 0) {
           if (start == 0) start = rim.size();
           rim.push_back(mid);
         }
@@ -755,11 +784,11 @@ class Recombiner {
               ? Vector3d(0.5 * (point(coarse_.source(element[0])) +
                                 point(coarse_.source(element[2]))))
               : Vector3d(centre / double(element.size())),
-          n, false);
+          n, false, true);
 
       for (size_t from = 0; from + 1 < rim.size();) {
         size_t to = from + 1;
-        while (!is_midpoint(rim[to])) ++to;
+        while (!new_point_[size_t(rim[to])]) ++to;
         // An odd stretch leaves a triangle, at its start or its end: where the quads come out
         // better (a corner of 180° where the centre lies on the line of two rim points).
         size_t j = from;
@@ -793,13 +822,13 @@ class Recombiner {
       const Polyline& line = polylines_[i];
       for (auto h : coarse_loops_[i]) {
         const auto s = coarse_.source(h);
-        keyed.emplace_back(arc_[s.idx()], int32_t(s.idx()));
+        keyed.emplace_back(arc_[s.idx()], vertex_id[s.idx()]);
         if (whole_border) continue;
         keyed.emplace_back(
             std::fmod(arc_[s.idx()] +
                           0.5 * forward(line, arc_[s.idx()], arc_[coarse_.target(h).idx()]),
                       line.length()),
-            midpoint[coarse_.edge(h).idx()]);
+            midpoint[coarse_.edge(h).idx()].id);
       }
       std::sort(keyed.begin(), keyed.end());
       for (const auto& [s, v] : keyed) out_.boundary[i].push_back(v);
@@ -825,12 +854,11 @@ class Recombiner {
   // 9.60° against 9.90°; the repair resolves its few crossings.)
   bool exact_split() const { return large_; }
 
-  bool is_midpoint(int32_t v) const { return size_t(v) >= coarse_.number_of_vertices(); }
-
-  int32_t add_vertex(const Vector3d& p, const Vector3d& n, bool on_boundary) {
+  int32_t add_vertex(const Vector3d& p, const Vector3d& n, bool on_boundary, bool new_point) {
     out_.mesh.add_vertex(OpenMesh::Vec3d(p.x(), p.y(), p.z()));
     normal_.push_back(n);
     boundary_.push_back(on_boundary);
+    new_point_.push_back(new_point);
     return int32_t(out_.mesh.n_vertices() - 1);
   }
 
@@ -865,12 +893,12 @@ class Recombiner {
         for (const int32_t v : corners_[f])
           if (v >= 0) vertex_faces_[size_t(next[size_t(v)]++)] = int32_t(f);
     }
-    const size_t coarse_vertices = coarse_.number_of_vertices();
     if (!exact_split())
       for (auto v : m.vertices())
-        if (size_t(v.idx()) >= coarse_vertices && !boundary_[size_t(v.idx())])
+        if (new_point_[size_t(v.idx())] && !boundary_[size_t(v.idx())])
           try_move(v, tree_.closest_point(to_eigen(m.point(v)), &normal_[size_t(v.idx())]));
     for (auto v : m.vertices()) rest_.push_back(to_eigen(m.point(v)));
+    nearest_.assign(m.n_vertices(), -1);
     // On the patch's own triangles the quads are h/2: twice the steps for the same reach
     // (aorta.mha's 11.9k-triangle patch: 11.45° after 20 steps, 10.81° after 40).
     // On a large patch (the exact split) each step goes kOverRelaxation times as far, and its own
@@ -908,7 +936,8 @@ class Recombiner {
         const Vector3d p = to_eigen(m.point(v));
         Vector3d step = relaxation * (target / double(n) - p);
         step -= step.dot(normal) * normal;
-        try_move(v, project ? tree_.closest_point(p + step, &normal) : Vector3d(p + step));
+        try_move(v, project ? tree_.closest_point(p + step, &normal, nearest_[size_t(v.idx())])
+                            : Vector3d(p + step));
         }
       });
     }
@@ -1134,26 +1163,22 @@ class Recombiner {
     return pairs;
   }
 
-  // Where the least-squares square fitted to quad f puts its corner v.
+  // The corner at v of the square nearest (least squares) to quad f's corners q_k, in the quad's
+  // plane through their centroid c. With R the quarter turn about the quad's normal n
+  // (R x = n × x on the plane), the square's corners are c + Rᵏa and the best a is
+  // ¼ Σ R⁻ᵏ(q_k − c)_⊥ = ¼ ((q₀ − q₂)_⊥ + n × (q₃ − q₁)): the centroid cancels.
   Vector3d square_corner(int32_t f, PolyMesh::VertexHandle v) const {
-    std::array<Vector3d, 4> q;
-    size_t at = 0;
-    for (size_t k = 0; k < 4; ++k) {
-      if (corners_[size_t(f)][k] == v.idx()) at = k;
-      q[k] = position(corners_[size_t(f)][k]);
-    }
-    const Vector3d c = 0.25 * (q[0] + q[1] + q[2] + q[3]);
-    const Vector3d n = ((q[2] - q[0]).cross(q[3] - q[1])).normalized();
-    const Vector3d u = (q[0] - c - (q[0] - c).dot(n) * n).normalized();
-    const Vector3d w = n.cross(u);
-    // Corners as complex numbers z_k in (u, w); the square s·i^k nearest to them has
-    // s = ¼ Σ z_k (−i)^k.
-    std::complex<double> s = 0, turn = 1;
-    for (size_t i = 0; i < 4; ++i, turn *= std::complex<double>(0, -1))
-      s += std::complex<double>((q[i] - c).dot(u), (q[i] - c).dot(w)) * turn;
-    s *= 0.25;
-    for (size_t i = 0; i < at; ++i) s *= std::complex<double>(0, 1);
-    return c + s.real() * u + s.imag() * w;
+    const auto& corner = corners_[size_t(f)];
+    const Vector3d q0 = position(corner[0]), q1 = position(corner[1]), q2 = position(corner[2]),
+                   q3 = position(corner[3]);
+    const Vector3d diagonal = q0 - q2, other = q3 - q1;
+    const Vector3d n = (-diagonal).cross(other).normalized();
+    const Vector3d a = 0.25 * (diagonal - diagonal.dot(n) * n + n.cross(other));
+    const Vector3d c = 0.25 * (q0 + q1 + q2 + q3);
+    if (corner[0] == v.idx()) return c + a;
+    if (corner[1] == v.idx()) return c + n.cross(a);
+    if (corner[2] == v.idx()) return c - a;
+    return c - n.cross(a);
   }
 
   // The smallest corner scaled Jacobian of v's quads, against the coarse normals.
@@ -1198,7 +1223,7 @@ class Recombiner {
       const size_t before = (i + 3) % 4;
       const double len = length[i] * length[before];
       const Vector3d c = e[before].cross(e[i]);  // next × prev = e_i × (−e_{i−1})
-      worst = std::min({worst, len > 0 ? c.dot(n) / len : -1.0, len > 0 ? c.dot(own) / len : -1.0});
+      worst = std::min(worst, len > 0 ? std::min(c.dot(n), c.dot(own)) / len : -1.0);
     }
     return worst;
   }
@@ -1285,7 +1310,8 @@ class Recombiner {
           [](double a, double b) { return std::max(a, b); });
     };
     const double from_quads = farthest(boundary_.size(), [&](size_t v) {
-      return tree_.distance(position(int32_t(v)));
+      int32_t hint = nearest_.empty() ? -1 : nearest_[v];
+      return std::sqrt(tree_.squared_distance(position(int32_t(v)), hint));
     });
     const double from_patch = farthest(patch_.n_vertices(), [&](size_t v) {
       return quads.distance(to_eigen(patch_.point(OpenMesh::VertexHandle(int32_t(v)))));
@@ -1332,8 +1358,10 @@ class Recombiner {
   std::vector<Vector3d> normal_;  // per output vertex: the coarse normal there (unit)
   std::vector<Vector3d> fine_face_normal_;  // per output face: its coarse element's (unit)
   std::vector<char> boundary_;    // per output vertex: on an interface
+  std::vector<char> new_point_;   // per output vertex: a midpoint or centre of the split
   int64_t crossing_moves_ = 0;    // vertex steps resolve_crossings made
   std::vector<Vector3d> rest_;    // per output vertex: its position before smoothing
+  std::vector<int32_t> nearest_;  // per output vertex: its last projection's triangle (a hint)
   std::vector<std::array<int32_t, 4>> corners_;  // per output quad, from smooth() on
   std::vector<int32_t> faces_at_, vertex_faces_;  // per output vertex: its quads (CSR)
   JunctionMesh out_;

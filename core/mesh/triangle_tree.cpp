@@ -142,9 +142,15 @@ double TriangleTree::squared_distance(const Eigen::Vector3d& q, int32_t& hint) c
 
 Eigen::Vector3d TriangleTree::closest_point(const Eigen::Vector3d& q,
                                             const Eigen::Vector3d* facing) const {
+  int32_t hint = -1;
+  return closest_point(q, facing, hint);
+}
+
+Eigen::Vector3d TriangleTree::closest_point(const Eigen::Vector3d& q, const Eigen::Vector3d* facing,
+                                            int32_t& hint) const {
   double best = std::numeric_limits<double>::infinity();
   Eigen::Vector3d closest = q;
-  descend(q, best, [&](int32_t i) {
+  const auto visit = [&](int32_t i) {
     if (facing && normals_[size_t(i)].dot(*facing) <= 0) return;
     const auto& t = triangles_[size_t(i)];
     const Eigen::Vector3d x = closest_on_triangle(q, t[0], t[1], t[2]);
@@ -152,8 +158,11 @@ Eigen::Vector3d TriangleTree::closest_point(const Eigen::Vector3d& q,
     if (d2 < best) {
       best = d2;
       closest = x;
+      hint = i;
     }
-  });
+  };
+  if (hint >= 0 && size_t(hint) < triangles_.size()) visit(hint);
+  descend(q, best, visit);
   return closest;
 }
 

@@ -38,6 +38,10 @@ class TriangleTree {
   // itself when there is none.
   Eigen::Vector3d closest_point(const Eigen::Vector3d& q,
                                 const Eigen::Vector3d* facing = nullptr) const;
+  // The same with a `hint` (in/out) as squared_distance's: a point moved a little since its last
+  // query prunes nearly the whole tree with its last nearest triangle.
+  Eigen::Vector3d closest_point(const Eigen::Vector3d& q, const Eigen::Vector3d* facing,
+                                int32_t& hint) const;
 
   // Distance t in (0, t_max) to the first triangle hit by the ray o + t·d (d a unit vector),
   // skipping the triangles with the soup vertex `skip` as a corner (the ray's own vertex; −1
