@@ -40,6 +40,7 @@ constexpr int kRelaxSweeps = 4;    // Gauss-Seidel sweeps of the tangential rela
 constexpr int kRelaxSamples = 8;   // samples over a ring sample's free interval
 constexpr int kRelaxGolden = 12;   // golden-section refinements after them
 constexpr double kRelaxGap = 0.3;  // least gap kept between ring neighbours, of an even spacing
+constexpr double kRelaxMaxGap = 1.5;  // the widest gap a move may leave, of an even spacing
 constexpr int kMaxRings = 100000;
 
 template <typename... Args>
@@ -824,13 +825,13 @@ class TubeMesher {
       for (int k = 1; k + 1 < n; ++k) {
         Ring& ring = rings_[k];
         const int m = ring.count;
-        const double gap = kRelaxGap / m;
+        const double gap = kRelaxGap / m, widest = kRelaxMaxGap / m;
         for (int i = 0; i < m; ++i) {
           const double current = ring.spacing[i];
           const double before = i > 0 ? ring.spacing[i - 1] : ring.spacing[m - 1] - 1;
           const double after = i + 1 < m ? ring.spacing[i + 1] : ring.spacing[0] + 1;
-          const double lo = std::min(current, before + gap);
-          const double hi = std::max(current, after - gap);
+          const double lo = std::min(current, std::max(before + gap, after - widest));
+          const double hi = std::max(current, std::min(after - gap, before + widest));
           if (!(hi > lo)) continue;
           faces.clear();
           for (const auto& [g, f] : at[k][i]) {
