@@ -356,6 +356,31 @@ TEST(MeshReport, SelfIntersectionTreeFindsEveryPairThatAllPairsFinds) {
   }
 }
 
+// The focused test (pairs with a face in `focus`, the pipeline's crossing rounds after a piece
+// changed) finds exactly those of the whole test's pairs, on a tangle and on a jittered sphere
+// (where most faces are far from the focus and are left out before any test).
+TEST(MeshReport, FocusedSelfIntersectionPairsAreTheWholeTestsPairsWithAFocusFace) {
+  PolygonSoup sphere = icosphere(4);
+  std::mt19937 rng(11);
+  std::normal_distribution<double> g(0, 0.04);
+  for (auto& p : sphere.points) p += Eigen::Vector3d(g(rng), g(rng), g(rng));
+  for (const PolygonSoup& s : {tangle(400, 150, 4), sphere}) {
+    const auto all = self_intersecting_pairs(s);
+    ASSERT_GT(all.size(), 20u);
+    for (const size_t every : {3u, 7u}) {
+      std::vector<char> focus(s.faces.size(), 0);
+      for (size_t f = 0; f < focus.size(); f += every) focus[f] = 1;
+      std::vector<std::pair<int32_t, int32_t>> expected;
+      for (const auto& [a, b] : all)
+        if (focus[size_t(a)] || focus[size_t(b)]) expected.emplace_back(a, b);
+      ASSERT_FALSE(expected.empty());
+      EXPECT_EQ(self_intersecting_pairs(s, focus), expected) << "every " << every << "th face";
+    }
+    EXPECT_TRUE(self_intersecting_pairs(s, std::vector<char>(s.faces.size(), 0)).empty());
+    EXPECT_THROW(self_intersecting_pairs(s, std::vector<char>(3, 1)), InvalidInput);
+  }
+}
+
 TEST(MeshReport, SelfIntersectionCountIsDeterministicOnALargeMesh) {
   // 20k jittered triangles (edges ~0.03): hundreds of crossing pairs, found by parallel tasks.
   PolygonSoup s = icosphere(5);

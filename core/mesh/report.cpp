@@ -8,6 +8,8 @@
 #include "angiomesh/util/error.h"
 
 #include <spdlog/spdlog.h>
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
 #include <tbb/parallel_invoke.h>
 #include <tbb/parallel_sort.h>
 #include <Eigen/Geometry>
@@ -20,6 +22,7 @@
 #include <numeric>
 #include <sstream>
 #include <tuple>
+#include <unordered_map>
 
 namespace angiomesh::mesh {
 namespace {
@@ -309,6 +312,79 @@ std::vector<std::pair<int32_t, int32_t>> self_intersecting_pairs(const PolygonSo
   return detail::self_intersecting_pairs(soup, degenerate);
 }
 
+std::vector<std::pair<int32_t, int32_t>> self_intersecting_pairs(const PolygonSoup& soup,
+                                                                 const std::vector<char>& focus) {
+  if (focus.size() != soup.faces.size())
+    throw InvalidInput("mesh", "self_intersecting_pairs: focus has " +
+                                   std::to_string(focus.size()) + " entries for " +
+                                   std::to_string(soup.faces.size()) + " faces");
+  // Only the faces whose boxes meet a focus face's box can be in such a pair: the focus boxes go
+  // into a hash grid with cells as large as the largest of them, so a focus box lies within half
+  // a cell of its centre, and each face looks up the cells its box reaches, widened by half a cell.
+  const size_t n = soup.faces.size();
+  std::vector<Eigen::AlignedBox3d> box(n);
+  tbb::parallel_for(tbb::blocked_range<size_t>(0, n, 4096), [&](const auto& range) {
+    for (size_t f = range.begin(); f != range.end(); ++f)
+      for (const int32_t v : soup.faces[f]) box[f].extend(soup.points[size_t(v)]);
+  });
+  double cell = 0;
+  for (size_t f = 0; f < n; ++f)
+    if (focus[f] && !box[f].isEmpty()) cell = std::max(cell, box[f].sizes().maxCoeff());
+  if (!(cell > 0)) cell = 1;  // focus faces of zero size (degenerate): any cell will do
+  const auto cell_of = [&](const Eigen::Vector3d& p) -> Eigen::Array3i {
+    return (p.array() / cell).floor().cast<int>();
+  };
+  const auto key = [](const Eigen::Array3i& c) {
+    return (int64_t(c.x()) * 73856093) ^ (int64_t(c.y()) * 19349663) ^ (int64_t(c.z()) * 83492791);
+  };
+  std::unordered_map<int64_t, std::vector<int32_t>> grid;
+  bool any = false;
+  for (size_t f = 0; f < n; ++f)
+    if (focus[f] && !box[f].isEmpty()) {
+      grid[key(cell_of(box[f].center()))].push_back(int32_t(f));
+      any = true;
+    }
+  if (!any) return {};
+  std::vector<char> near(n, 0);
+  tbb::parallel_for(tbb::blocked_range<size_t>(0, n, 4096), [&](const auto& range) {
+    for (size_t f = range.begin(); f != range.end(); ++f) {
+      if (focus[f] || box[f].isEmpty()) {
+        near[f] = focus[f];
+        continue;
+      }
+      const Eigen::Vector3d half = Eigen::Vector3d::Constant(0.5 * cell);
+      const Eigen::Array3i lo = cell_of(box[f].min() - half), hi = cell_of(box[f].max() + half);
+      for (int x = lo.x(); x <= hi.x() && !near[f]; ++x)
+        for (int y = lo.y(); y <= hi.y() && !near[f]; ++y)
+          for (int z = lo.z(); z <= hi.z() && !near[f]; ++z) {
+            const auto it = grid.find(key({x, y, z}));
+            if (it == grid.end()) continue;
+            for (const int32_t g : it->second)
+              if (box[size_t(g)].intersects(box[f])) {
+                near[f] = 1;
+                break;
+              }
+          }
+    }
+  });
+  PolygonSoup part;
+  part.points = soup.points;
+  std::vector<int32_t> whole;  // part's face → soup's
+  std::vector<char> part_focus;
+  for (size_t f = 0; f < n; ++f)
+    if (near[f]) {
+      part.faces.push_back(soup.faces[f]);
+      whole.push_back(int32_t(f));
+      part_focus.push_back(focus[f]);
+    }
+  Report unused;
+  std::vector<char> degenerate;
+  measure_faces(part, unused, degenerate);
+  auto pairs = detail::self_intersecting_pairs(part, degenerate, &part_focus);
+  for (auto& [a, b] : pairs) a = whole[size_t(a)], b = whole[size_t(b)];  // whole is ascending
+  return pairs;
+}
+
 Report report(const PolygonSoup& soup, const PolygonSoup* reference, const ReportOptions& options) {
   detail::validate(soup, "mesh report input");
   if (reference != nullptr) detail::validate(*reference, "mesh report reference");
@@ -392,7 +468,11 @@ nlohmann::json to_json(const Report& r) {
                      {"hausdorff_from_ref_mm", d.hausdorff_from_ref},
                      {"hausdorff_mm", d.hausdorff},
                      {"mean_to_ref_mm", d.mean_to_ref},
-                     {"mean_from_ref_mm", d.mean_from_ref}};
+                     {"mean_from_ref_mm", d.mean_from_ref},
+                     {"farthest_to_ref_mm", {d.farthest_to_ref.x(), d.farthest_to_ref.y(),
+                                             d.farthest_to_ref.z()}},
+                     {"farthest_from_ref_mm", {d.farthest_from_ref.x(), d.farthest_from_ref.y(),
+                                               d.farthest_from_ref.z()}}};
   }
   return j;
 }
@@ -434,6 +514,11 @@ std::string to_text(const Report& r) {
       << fixed(d.hausdorff_to_ref, 4) << ", from ref " << fixed(d.hausdorff_from_ref, 4)
       << "), mean to ref " << fixed(d.mean_to_ref, 4) << ", mean from ref "
       << fixed(d.mean_from_ref, 4) << "\n";
+    const auto point = [](const Eigen::Vector3d& p) {
+      return "(" + fixed(p.x(), 2) + ", " + fixed(p.y(), 2) + ", " + fixed(p.z(), 2) + ")";
+    };
+    s << "farthest (mm): of this mesh from the reference at " << point(d.farthest_to_ref)
+      << ", of the reference from this mesh at " << point(d.farthest_from_ref) << "\n";
   }
   return s.str();
 }

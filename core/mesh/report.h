@@ -19,6 +19,10 @@ struct DistanceReport {
   double hausdorff = 0;           // two-sided: max of both
   double mean_to_ref = 0;         // mean distance of this mesh's samples to the reference, mm
   double mean_from_ref = 0;
+  // Where those maxima are: the sample of this mesh farthest from the reference, and the
+  // reference's sample farthest from this mesh (where to look at a defect).
+  Eigen::Vector3d farthest_to_ref = Eigen::Vector3d::Zero();
+  Eigen::Vector3d farthest_from_ref = Eigen::Vector3d::Zero();
 };
 
 struct Report {
@@ -79,6 +83,10 @@ Report report(const PolygonSoup& soup, const PolygonSoup* reference = nullptr,
 // counted as Report::self_intersections counts them (degenerate faces left out). For callers
 // that must know where a mesh crosses itself, not only how often.
 std::vector<std::pair<int32_t, int32_t>> self_intersecting_pairs(const PolygonSoup& soup);
+// Only the pairs with at least one face marked in `focus` (one entry per face; InvalidInput
+// otherwise): after part of a mesh changed, the pairs among the unchanged faces stand.
+std::vector<std::pair<int32_t, int32_t>> self_intersecting_pairs(const PolygonSoup& soup,
+                                                                 const std::vector<char>& focus);
 
 // Distances between two surfaces through a bounding-volume hierarchy of the other's
 // (fan-triangulated) faces, each search starting from the previous sample's nearest triangle.

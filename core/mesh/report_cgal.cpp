@@ -250,6 +250,7 @@ Surface surface_of(const PolygonSoup& soup) {
 struct OneWay {
   double max = 0;
   double mean = 0;
+  Eigen::Vector3d at = Eigen::Vector3d::Zero();  // the sample at the maximum
 };
 
 // Distances from samples of `from` to the triangles in `tree` (see report.h for the sampling).
@@ -278,6 +279,10 @@ OneWay one_way(const Surface& from, const DistanceTree& tree, double spacing) {
 
   struct Acc {
     double max = 0, weighted = 0, weight = 0;
+    Eigen::Vector3d at = Eigen::Vector3d::Zero();
+    void take(double d, const Eigen::Vector3d& q) {
+      if (d > max) max = d, at = q;
+    }
   };
   constexpr size_t kChunk = 1024;
   const auto chunked = [](size_t n, auto&& body) {
@@ -287,7 +292,7 @@ OneWay one_way(const Surface& from, const DistanceTree& tree, double spacing) {
     });
     Acc all;
     for (const Acc& p : partial) {
-      all.max = std::max(all.max, p.max);
+      all.take(p.max, p.at);  // the first chunk's on ties: independent of the thread count
       all.weighted += p.weighted;
       all.weight += p.weight;
     }
@@ -312,7 +317,7 @@ OneWay one_way(const Surface& from, const DistanceTree& tree, double spacing) {
             const double s = down ? 2.0 / 3 : 1.0 / 3;
             const Eigen::Vector3d q = t[0] + u * (a + s) + v * (b + s);
             const double d = measure(q, hint);
-            acc.max = std::max(acc.max, d);
+            acc.take(d, q);
             acc.weighted += w * d;
             acc.weight += w;
           }
@@ -325,11 +330,12 @@ OneWay one_way(const Surface& from, const DistanceTree& tree, double spacing) {
     Acc acc;
     int32_t hint = -1;
     for (size_t i = begin; i != end; ++i) {
-      if (from.referenced[i]) acc.max = std::max(acc.max, measure(from.soup->points[i], hint));
+      if (from.referenced[i]) acc.take(measure(from.soup->points[i], hint), from.soup->points[i]);
     }
     return acc;
   });
-  return {std::max(faces.max, vertices.max), faces.weight > 0 ? faces.weighted / faces.weight : 0};
+  const Acc& far = vertices.max > faces.max ? vertices : faces;
+  return {far.max, faces.weight > 0 ? faces.weighted / faces.weight : 0, far.at};
 }
 
 // Candidate pairs for the self-intersection test: a uniform grid over the triangles' boxes,
@@ -461,7 +467,8 @@ int64_t count_self_intersections(const PolygonSoup& soup, const std::vector<char
 }
 
 std::vector<std::pair<int32_t, int32_t>> self_intersecting_pairs(const PolygonSoup& soup,
-                                                                 const std::vector<char>& skip) {
+                                                                 const std::vector<char>& skip,
+                                                                 const std::vector<char>* focus) {
   std::vector<Point> pts(soup.points.size());
   tbb::parallel_for(size_t{0}, pts.size(), [&](size_t i) { pts[i] = to_point(soup.points[i]); });
   const std::vector<IndexedTriangle> tris = fan_triangles(soup, pts, &skip);
@@ -476,6 +483,7 @@ std::vector<std::pair<int32_t, int32_t>> self_intersecting_pairs(const PolygonSo
   grid.overlapping_pairs([&](int32_t i, int32_t j) {
     const IndexedTriangle& a = tris[size_t(i)];
     const IndexedTriangle& b = tris[size_t(j)];
+    if (focus && !(*focus)[size_t(a.face)] && !(*focus)[size_t(b.face)]) return;
     if (a.face != b.face && intersect(a, b, pts))
       found.local().emplace_back(std::minmax(a.face, b.face));
   });
@@ -520,6 +528,8 @@ DistanceReport distance(const PolygonSoup& a, const PolygonSoup& reference) {
   DistanceReport d;
   d.hausdorff_to_ref = to_ref.max;
   d.hausdorff_from_ref = from_ref.max;
+  d.farthest_to_ref = to_ref.at;
+  d.farthest_from_ref = from_ref.at;
   d.hausdorff = std::max(to_ref.max, from_ref.max);
   d.mean_to_ref = to_ref.mean;
   d.mean_from_ref = from_ref.mean;

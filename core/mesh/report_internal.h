@@ -16,8 +16,10 @@ namespace angiomesh::mesh::detail {
 // filter cannot decide. Deterministic: the face pairs are sorted and counted.
 int64_t count_self_intersections(const PolygonSoup& soup, const std::vector<char>& skip);
 // The same pairs (face indices, first < second), sorted and unique.
-std::vector<std::pair<int32_t, int32_t>> self_intersecting_pairs(const PolygonSoup& soup,
-                                                                 const std::vector<char>& skip);
+// With `focus`: only the pairs with at least one face marked in it (the others are not tested).
+std::vector<std::pair<int32_t, int32_t>> self_intersecting_pairs(
+    const PolygonSoup& soup, const std::vector<char>& skip,
+    const std::vector<char>* focus = nullptr);
 
 // The same count by testing all pairs of triangles (O(F²), no filtering): the reference that
 // count_self_intersections is tested against.
