@@ -238,6 +238,29 @@ TEST(PipelineTest, MiqJunctionsMeetTheTubesInOneClosedQuadDominantMesh) {
   EXPECT_LT(result["angle_deviation_mean_deg"].get<double>(), 10.0);
 }
 
+// A tube farther from its triangles than tube_max_deviation·h is meshed again with closer rings:
+// on the tree phantom a tight bound (0.3 h) re-meshes a tube, brings the largest deviation
+// within the bound, and the mesh stays valid; 0 turns it off.
+TEST(PipelineTest, TubesFartherThanTubeMaxDeviationGetCloserRings) {
+  pipeline::Params off;
+  off.tube_max_deviation = 0;
+  pipeline::Params tight;
+  tight.tube_max_deviation = 0.3;
+  const auto a = pipeline::run(phantom_input(), off);
+  const auto b = pipeline::run(phantom_input(), tight);
+  ASSERT_TRUE(a.mesh && b.mesh);
+  const auto& ta = a.stages[7].stats;
+  const auto& tb = b.stages[7].stats;
+  ASSERT_EQ(ta["anisotropy"], 3.0);
+  const double h = tb["target_edge_length"];
+  EXPECT_EQ(ta["remeshed_for_deviation"], 0);
+  EXPECT_GT(ta["deviation_max"].get<double>(), 0.3 * h) << "a tube the tight bound catches";
+  EXPECT_GE(tb["remeshed_for_deviation"].get<int>(), 1);
+  EXPECT_LE(tb["deviation_max"].get<double>(), 0.3 * h);
+  EXPECT_GT(b.mesh->faces.size(), a.mesh->faces.size()) << "closer rings, more faces";
+  expect_valid_final_mesh(b.report["result"]);
+}
+
 // Issue 7's whole-pipeline check on every small preset: the MIQ mesh is closed, genus 0, without
 // inverted faces, at least 95 % quads with angles within 10° of 90° on average, and irregular
 // tube vertices only at transitions.

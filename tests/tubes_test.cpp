@@ -484,6 +484,35 @@ TEST(Tubes, BentTubeWithEqualCountsIsAllQuads) {
   EXPECT_EQ(fixed.stats.angle_deviation_before, result.stats.angle_deviation_before);
 }
 
+// stats.deviation: the largest distance of the tube's triangles' vertices from the output. On a
+// bend, rings s·h apart cut chords across the outer wall (sagitta ≈ (s·h·(R + r)/R)² / 8(R + r)),
+// so the deviation grows with s; the pipeline meshes a tube again with closer rings from it.
+TEST(Tubes, DeviationFromTheTrianglesGrowsWithTheRingSpacingOnABend) {
+  TubeSpec spec;
+  spec.shape = bent(2, 10, kPi / 2);
+  spec.n_l = spec.n_r = 16;
+  spec.around = 40;
+  spec.along = 48;
+  const Tube tube = make_tube(spec);
+  Options options;
+  options.target_edge_length = 0.8;
+  double previous = 0;
+  for (const double s : {1.0, 2.0, 4.0}) {
+    options.anisotropy = s;
+    const TubeMesh result = mesh_tube(tube, options);
+    const double chord = s * 0.8 * 12 / 10;
+    const double sagitta = chord * chord / (8 * 12);
+    std::printf("[ deviation] s = %g: %.4f mm (outer chord sagitta %.4f)\n", s,
+                result.stats.deviation, sagitta);
+    EXPECT_GT(result.stats.deviation, previous) << "s = " << s;
+    // Plus the chords around the ring (16 samples on r = 2: 0.04 mm) and where the samples
+    // of neighbouring rings do not line up.
+    EXPECT_LT(result.stats.deviation, sagitta + 0.08) << "s = " << s;
+    EXPECT_GT(result.stats.deviation, sagitta) << "s = " << s;
+    previous = result.stats.deviation;
+  }
+}
+
 TEST(Tubes, RotationLowersItsObjectiveAtTransitions) {
   for (uint32_t seed = 1; seed <= 4; ++seed) {
     TubeSpec spec;

@@ -137,6 +137,13 @@ const std::map<std::string, Spec>& specs() {
        {"3, [1, 10]: tube anisotropy s", [](Params& p, const std::string& k, const std::string& v) {
           p.anisotropy = parse_double(k, v, 1, 10);
         }}},
+      {"tube_max_deviation",
+       {"1, [0, 100] × target_edge_length: a tube mesh farther than this from the tube's "
+        "triangles (rings s·h apart cut across a bend or bulge) is meshed again at anisotropy "
+        "s/2, then 1, keeping the first within it (else the closest); 0: never",
+        [](Params& p, const std::string& k, const std::string& v) {
+          p.tube_max_deviation = parse_double(k, v, 0, 100);
+        }}},
       {"rotation_optimisation",
        {"on | off", [](Params& p, const std::string& k, const std::string& v) {
           p.rotation_optimisation = parse_bool(k, v);
@@ -273,6 +280,7 @@ nlohmann::json to_json(const Params& p) {
       {"recombine_coarse_max_faces", p.recombine_coarse_max_faces},
       {"recombine_decimate", p.recombine_decimate},
       {"anisotropy", p.anisotropy},
+      {"tube_max_deviation", p.tube_max_deviation},
       {"rotation_optimisation", p.rotation_optimisation},
       {"threads", p.threads},
       {"percentile_low", p.percentile_low},

@@ -44,6 +44,9 @@ struct Params {
   bool recombine_decimate = false;             // ... or first on their triangles coarsened by
                                                // collapses (fewer quads, corners further off)
   double anisotropy = 3.0;                 // tube anisotropy s, 1..10
+  double tube_max_deviation = 1.0;         // × target edge length: a tube farther than this from
+                                           // its triangles is meshed again with closer rings
+                                           // (s/2, then 1); 0 = never
   bool rotation_optimisation = true;       // tube ring rotation (paper §2.3)
   int threads = 0;                         // 0 = all hardware threads, else 1..256
   std::optional<double> window_low;        // explicit intensity window (raw units); both or neither

@@ -22,6 +22,7 @@
 #include <tbb/task_arena.h>
 #include <time.h>
 #include <algorithm>
+#include <bit>
 #include <chrono>
 #include <map>
 #include <set>
@@ -655,9 +656,34 @@ assembly::Piece triangles_tube_piece(const segmentation::Result& seg, int32_t se
 // and is left out of s.pieces; otherwise that is an InternalError. Tubes in `isotropic_tubes`
 // crossed another piece at the chosen anisotropy and are meshed with rings e_target apart; those
 // in `crossing_tubes` crossed another piece at anisotropy 1 too and keep their triangles.
+// The tube meshes of earlier rounds of stage 8, by segment and anisotropy, with the interface
+// samples they were meshed for: the crossing rounds mesh every tube again, but a tube's mesh is a
+// function of its segment (fixed), its samples (new only where a junction went back to its
+// triangles) and the options, so the same input is not meshed twice.
+class TubeCache {
+ public:
+  const tubes::TubeMesh* find(int32_t segment, double anisotropy, const tubes::Tube& in) const {
+    const auto it = entries_.find({segment, anisotropy});
+    if (it == entries_.end() || it->second.left != in.left_samples ||
+        it->second.right != in.right_samples)
+      return nullptr;
+    return &it->second.mesh;
+  }
+  void put(int32_t segment, double anisotropy, const tubes::Tube& in, const tubes::TubeMesh& mesh) {
+    entries_[{segment, anisotropy}] = {in.left_samples, in.right_samples, mesh};
+  }
+
+ private:
+  struct Entry {
+    std::vector<Eigen::Vector3d> left, right;
+    tubes::TubeMesh mesh;
+  };
+  std::map<std::pair<int32_t, double>, Entry> entries_;
+};
+
 nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<int32_t>& demote,
                                 const std::set<int32_t>& isotropic_tubes,
-                                const std::set<int32_t>& crossing_tubes) {
+                                const std::set<int32_t>& crossing_tubes, TubeCache& cache) {
   const auto& seg = s.segmentation;
   std::vector<tubes::Tube> inputs;
   std::vector<std::vector<int32_t>> maps;  // per tube: its vertices in the segmented mesh
@@ -711,7 +737,31 @@ nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<i
   o.target_edge_length = s.target_edge_length;
   o.anisotropy = s.params.anisotropy;
   o.rotation_optimisation = s.params.rotation_optimisation;
-  auto meshed = tubes::mesh_tubes(inputs, o, ctx);
+  // Meshed in parallel where the cache has no mesh of the same input; one at a time below.
+  std::vector<tubes::TubeMesh> meshed(inputs.size());
+  {
+    std::vector<tubes::Tube> fresh;
+    std::vector<size_t> fresh_index;
+    for (size_t t = 0; t < inputs.size(); ++t) {
+      if (const auto* hit = cache.find(segment_of[t], o.anisotropy, inputs[t])) {
+        meshed[t] = *hit;
+        continue;
+      }
+      fresh.push_back(inputs[t]);
+      fresh_index.push_back(t);
+    }
+    auto done = tubes::mesh_tubes(fresh, o, ctx);
+    for (size_t i = 0; i < done.size(); ++i) {
+      cache.put(segment_of[fresh_index[i]], o.anisotropy, fresh[i], done[i]);
+      meshed[fresh_index[i]] = std::move(done[i]);
+    }
+  }
+  const auto mesh_at = [&](size_t t, const tubes::Options& options) {
+    if (const auto* hit = cache.find(segment_of[t], options.anisotropy, inputs[t])) return *hit;
+    auto mesh = tubes::mesh_tube(inputs[t], options, ctx);
+    cache.put(segment_of[t], options.anisotropy, inputs[t], mesh);
+    return mesh;
+  };
   int64_t quads = 0, triangles = 0, rings = 0, transitions = 0, kept = 0, irregular = 0;
   double before = 0, after = 0;            // quad-weighted sums: the mean over all tube quads
   double tube_before = 0, tube_after = 0;  // per-tube means summed: the mean over tubes
@@ -720,6 +770,9 @@ nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<i
   int64_t isotropic = 0, isotropic_for_crossings = 0;
   tubes::Options isotropic_options = o;  // rings e_target apart
   isotropic_options.anisotropy = 1;
+  const double max_deviation = s.params.tube_max_deviation * o.target_edge_length;
+  int64_t closer_rings = 0;  // tubes meshed again for their deviation
+  double deviation = 0;      // the largest over the tube meshes handed on
   for (size_t t = 0; t < meshed.size(); ++t) {
     const auto& in = inputs[t];
     // A tube mesh with an inverted quad or faces that cross each other (a bend much sharper than
@@ -729,7 +782,7 @@ nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<i
     const bool crosses_another = crossing_tubes.count(segment_of[t]) > 0;
     bool isotropic_tube = false;
     if (!crosses_another && o.anisotropy > 1 && isotropic_tubes.count(segment_of[t])) {
-      meshed[t] = tubes::mesh_tube(in, isotropic_options, ctx);
+      meshed[t] = mesh_at(t, isotropic_options);
       isotropic_tube = true;
       ++isotropic_for_crossings;
     }
@@ -739,12 +792,39 @@ nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<i
              st.self_intersections > 0;
     };
     if (unusable(meshed[t].stats) && !crosses_another && !isotropic_tube && o.anisotropy > 1) {
-      auto again = tubes::mesh_tube(in, isotropic_options, ctx);
+      auto again = mesh_at(t, isotropic_options);
       if (!unusable(again.stats)) {
         meshed[t] = std::move(again);
         ++isotropic;
+        isotropic_tube = true;
       }
     }
+    // Rings s·h apart cut across a bend or a bulge shorter than that (AVM's tube 114: 1.34 mm,
+    // 1.9 h, from its triangles at s = 3). Such a tube is meshed again at s/2, then 1; the first
+    // within tube_max_deviation·h is kept, else the closest usable one.
+    if (max_deviation > 0 && !unusable(meshed[t].stats) && !isotropic_tube &&
+        meshed[t].stats.deviation > max_deviation) {
+      const double first = meshed[t].stats.deviation;
+      double tried = o.anisotropy;
+      for (const double anisotropy : {std::max(1.0, 0.5 * o.anisotropy), 1.0}) {
+        if (anisotropy >= tried) continue;
+        tried = anisotropy;
+        tubes::Options closer = o;
+        closer.anisotropy = anisotropy;
+        auto again = mesh_at(t, closer);
+        if (unusable(again.stats) || !(again.stats.deviation < meshed[t].stats.deviation))
+          continue;
+        meshed[t] = std::move(again);
+        if (meshed[t].stats.deviation <= max_deviation) break;
+      }
+      if (meshed[t].stats.deviation < first) {
+        ++closer_rings;
+        spdlog::debug("tubes: tube segment {} {:.3g} mm from its triangles at s = {:g}, {:.3g} mm "
+                      "with closer rings", segment_of[t], first, o.anisotropy,
+                      meshed[t].stats.deviation);
+      }
+    }
+    if (!unusable(meshed[t].stats)) deviation = std::max(deviation, meshed[t].stats.deviation);
     if (unusable(meshed[t].stats)) {
       const auto& check = meshed[t].stats;
       if (crosses_another) {
@@ -806,6 +886,8 @@ nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<i
           {"kept_as_triangles_segments", kept_list},
           {"remeshed_isotropic", isotropic},
           {"remeshed_isotropic_for_crossings", isotropic_for_crossings},
+          {"remeshed_for_deviation", closer_rings},
+          {"deviation_max", deviation},
           {"quads", quads},
           {"triangles", triangles},
           {"rings", rings},
@@ -828,7 +910,17 @@ struct Crossings {
   std::set<int32_t> patches;  // miq_patches entries
   int64_t pairs = 0;
 };
-Crossings crossing_pieces(const State& s) {
+// What the last crossing check saw, so the next one tests only the pieces that changed since:
+// per piece (kind, segment) a 64-bit hash of its vertices and faces, and the crossing face pairs
+// as the pieces they lie in (one entry per pair). Pairs between unchanged pieces stand.
+struct CrossingMemo {
+  using Key = std::pair<int32_t, int32_t>;  // (kind, segment)
+  std::map<Key, uint64_t> hash;
+  std::vector<std::pair<Key, Key>> pairs;
+  bool valid = false;
+};
+
+Crossings crossing_pieces(const State& s, CrossingMemo& memo) {
   PolygonSoup soup;
   for (auto v : s.segmentation.mesh.vertices()) {
     const auto& p = s.segmentation.mesh.point(v);
@@ -837,41 +929,90 @@ Crossings crossing_pieces(const State& s) {
   soup.points.insert(soup.points.end(), s.sample_points.begin(), s.sample_points.end());
   std::vector<int32_t> piece_of;  // per face
   std::vector<char> remeshed(s.pieces.size(), 0);
+  std::vector<CrossingMemo::Key> key(s.pieces.size());
+  std::map<CrossingMemo::Key, uint64_t> hash;
+  const auto mix = [](uint64_t h, uint64_t x) {  // FNV-1a over the 8 bytes of x
+    for (int i = 0; i < 8; ++i) h = (h ^ ((x >> (8 * i)) & 0xff)) * 0x100000001b3ULL;
+    return h;
+  };
+  bool unique_keys = true;
   for (size_t k = 0; k < s.pieces.size(); ++k) {
     const auto& piece = s.pieces[k];
+    key[k] = {piece.kind, piece.segment};
+    uint64_t h = 0xcbf29ce484222325ULL;
     std::vector<int32_t> id(piece.shared);
     for (auto& i : id) {
-      if (i >= 0) continue;
+      if (i >= 0) {
+        h = mix(h, uint64_t(uint32_t(i)));
+        continue;
+      }
       remeshed[k] = 1;
       i = int32_t(soup.points.size());
       const auto& p = piece.mesh.point(OpenMesh::VertexHandle(int(&i - id.data())));
       soup.points.emplace_back(p[0], p[1], p[2]);
+      for (int a = 0; a < 3; ++a) h = mix(h, std::bit_cast<uint64_t>(double(p[a])));
     }
     for (auto f : piece.mesh.faces()) {
       std::vector<int32_t> face;
-      for (auto v : piece.mesh.fv_range(f)) face.push_back(id[size_t(v.idx())]);
+      for (auto v : piece.mesh.fv_range(f)) {
+        face.push_back(id[size_t(v.idx())]);
+        h = mix(h, uint64_t(uint32_t(v.idx())));
+      }
+      h = mix(h, ~uint64_t(0));  // end of face
       soup.faces.push_back(std::move(face));
       piece_of.push_back(int32_t(k));
     }
+    unique_keys &= hash.emplace(key[k], h).second;
   }
   std::map<int32_t, int32_t> patch_of_segment;  // an MIQ piece carries its patch's first segment
   for (size_t p = 0; p < s.miq_patches.size(); ++p)
     patch_of_segment[s.miq_patches[p].segments[0]] = int32_t(p);
   Crossings c;
-  const auto pairs = mesh::self_intersecting_pairs(soup);
-  c.pairs = int64_t(pairs.size());
-  for (const auto& [a, b] : pairs)
-    for (const int32_t f : {a, b}) {
-      const auto k = size_t(piece_of[size_t(f)]);
-      if (!remeshed[k]) continue;
-      const auto& piece = s.pieces[k];
-      if (piece.kind == int32_t(segmentation::Kind::kTube)) {
-        c.tubes.insert(piece.segment);
-      } else if (const auto it = patch_of_segment.find(piece.segment);
-                 it != patch_of_segment.end()) {
-        c.patches.insert(it->second);
-      }
+  const auto blame = [&](size_t k) {  // a crossing pair lies in piece k
+    if (!remeshed[k]) return;
+    const auto& piece = s.pieces[k];
+    if (piece.kind == int32_t(segmentation::Kind::kTube)) {
+      c.tubes.insert(piece.segment);
+    } else if (const auto it = patch_of_segment.find(piece.segment);
+               it != patch_of_segment.end()) {
+      c.patches.insert(it->second);
     }
+  };
+  std::vector<std::pair<CrossingMemo::Key, CrossingMemo::Key>> pairs;
+  std::vector<std::pair<int32_t, int32_t>> found;
+  if (memo.valid && unique_keys) {
+    std::vector<char> changed(s.pieces.size(), 0);
+    std::map<CrossingMemo::Key, size_t> index_of;
+    for (size_t k = 0; k < s.pieces.size(); ++k) {
+      const auto it = memo.hash.find(key[k]);
+      changed[k] = it == memo.hash.end() || it->second != hash[key[k]];
+      index_of[key[k]] = k;
+    }
+    for (const auto& [a, b] : memo.pairs) {
+      const auto ia = index_of.find(a), ib = index_of.find(b);
+      if (ia == index_of.end() || ib == index_of.end() || changed[ia->second] ||
+          changed[ib->second])
+        continue;
+      pairs.emplace_back(a, b);
+      blame(ia->second);
+      blame(ib->second);
+    }
+    std::vector<char> focus(soup.faces.size());
+    for (size_t f = 0; f < focus.size(); ++f) focus[f] = changed[size_t(piece_of[f])];
+    found = mesh::self_intersecting_pairs(soup, focus);
+  } else {
+    found = mesh::self_intersecting_pairs(soup);
+  }
+  for (const auto& [a, b] : found) {
+    const auto ka = size_t(piece_of[size_t(a)]), kb = size_t(piece_of[size_t(b)]);
+    pairs.emplace_back(key[ka], key[kb]);
+    blame(ka);
+    blame(kb);
+  }
+  c.pairs = int64_t(pairs.size());
+  memo.hash = std::move(hash);
+  memo.pairs = std::move(pairs);
+  memo.valid = unique_keys;
   return c;
 }
 
@@ -890,16 +1031,23 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
   nlohmann::json demoted = nlohmann::json::array();
   nlohmann::json demoted_for_crossings = nlohmann::json::array();
   std::set<int32_t> isotropic_tubes, crossing_tubes;
+  TubeCache cache;
+  CrossingMemo memo;
   int64_t crossing_pairs_found = 0;
   int rounds = 0;
   for (;;) {
     const size_t junction_pieces = s.pieces.size();  // stage 7's pieces come first
     std::vector<int32_t> demote;
-    nlohmann::json stats = mesh_tube_pieces(s, ctx, demote, isotropic_tubes, crossing_tubes);
+    nlohmann::json stats =
+        mesh_tube_pieces(s, ctx, demote, isotropic_tubes, crossing_tubes, cache);
     bool crossing_demotion = false;
     if (demote.empty() && rounds < kCrossingRounds) {
       ctx.cancel.throw_if_cancelled("tubes");
-      const Crossings c = crossing_pieces(s);
+      const auto checked = std::chrono::steady_clock::now();
+      const Crossings c = crossing_pieces(s, memo);
+      spdlog::debug("tubes: crossing check, round {}: {} pairs, {} tubes, {} patches, {:.2f} s",
+                    rounds + 1, c.pairs, c.tubes.size(), c.patches.size(),
+                    std::chrono::duration<double>(std::chrono::steady_clock::now() - checked).count());
       if (rounds == 0) crossing_pairs_found = c.pairs;
       ++rounds;
       const size_t before = crossing_tubes.size() + isotropic_tubes.size();

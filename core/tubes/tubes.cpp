@@ -6,6 +6,7 @@
 #include "angiomesh/tubes/harmonic.h"
 #include "angiomesh/mesh/io.h"
 #include "angiomesh/mesh/report.h"
+#include "angiomesh/mesh/triangle_tree.h"
 #include "angiomesh/util/error.h"
 
 #include <spdlog/spdlog.h>
@@ -304,6 +305,7 @@ class TubeMesher {
         stats_.relaxation_undone = true;
       }
     }
+    stats_.deviation = deviation_from_input(result.mesh);
     stats_.seconds = since(start);
     result.stats = stats_;
     context_.progress(1, "tube");
@@ -474,6 +476,29 @@ class TubeMesher {
     for (size_t i = right.size() - 1; i > 0; --i) reversed.push_back(right[i]);
     right_curve_ = ClosedPolyline(reversed);
     for (double& u : right_u_) u = wrap(-u);
+  }
+
+  // The largest distance of the input's vertices from the output's fan triangles (in vertex
+  // order, each search starting from the previous vertex's nearest triangle).
+  double deviation_from_input(const PolyMesh& mesh) const {
+    std::vector<mesh::TriangleTree::Triangle> fan;
+    std::vector<Vector3d> corner;
+    for (auto f : mesh.faces()) {
+      corner.clear();
+      for (auto v : mesh.fv_range(f)) {
+        const auto& p = mesh.point(v);
+        corner.emplace_back(p[0], p[1], p[2]);
+      }
+      for (size_t k = 1; k + 1 < corner.size(); ++k) fan.push_back({corner[0], corner[k], corner[k + 1]});
+    }
+    const mesh::TriangleTree tree(fan);
+    double farthest = 0;
+    int32_t hint = -1;
+    for (auto v : mesh_.vertices()) {
+      const auto& p = mesh_.point(v);
+      farthest = std::max(farthest, tree.squared_distance(Vector3d(p[0], p[1], p[2]), hint));
+    }
+    return std::sqrt(farthest);
   }
 
   // Inverted faces and self-intersections of the output (mesh::report; the tube alone).

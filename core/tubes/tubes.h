@@ -64,6 +64,10 @@ struct TubeStats {
                                      // check: callers need not run their own report on the output
   bool relaxation_undone = false;    // the tangential relaxation made more such defects: the
                                      // output has the rotated rings without it
+  // mm: the largest distance of the input's vertices from the output (its faces fan-triangulated
+  // from their first corner). Rings s·e_target apart cut across a bend or a bulge shorter than
+  // that; the caller may mesh such a tube again with closer rings.
+  double deviation = 0;
 };
 
 struct TubeMesh {
