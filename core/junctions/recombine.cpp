@@ -1024,7 +1024,8 @@ class Recombiner {
   void resolve_crossings() {
     auto& m = out_.mesh;
     const double step = kCrossingStep * options_.target_edge_length;
-    auto pairs = mesh::self_intersecting_pairs(mesh::to_soup(m));
+    PolygonSoup soup = mesh::to_soup(m);  // its points follow the moves below
+    auto pairs = mesh::self_intersecting_pairs(soup);
     for (int round = 0;; ++round) {
       if (round > 0 || !pairs.empty())
         spdlog::debug("junctions: recombination at {:.3g} mm: {} crossing pairs after {} rounds "
@@ -1071,7 +1072,7 @@ class Recombiner {
         std::sort(moving.begin(), moving.end());
         moving.erase(std::unique(moving.begin(), moving.end()), moving.end());
         crossing_moves_ += int64_t(moving.size());
-        pairs = crossings_after_moving(pairs, moving);
+        pairs = crossings_after_moving(soup, pairs, moving);
         continue;
       }
       std::sort(moving.begin(), moving.end());
@@ -1086,79 +1087,26 @@ class Recombiner {
                             : Vector3d(to_eigen(m.point(v)) - step * normal_[size_t(v.idx())]),
                  length_ > 0 ? kMinJacobian : kMinRepairJacobian);
       crossing_moves_ += int64_t(moving.size());
-      pairs = crossings_after_moving(pairs, moving);
+      pairs = crossings_after_moving(soup, pairs, moving);
     }
   }
 
   // The crossing pairs of quads after `moved` moved, given those before: the pairs of quads
   // that did not move stand; the moved quads (those around a moved vertex) are tested again
   // against every quad whose box meets one of theirs (the same exact test, on that part).
+  // `soup`: the quads as mesh::to_soup gives them; its points are brought up to date here.
   std::vector<std::pair<int32_t, int32_t>> crossings_after_moving(
-      const std::vector<std::pair<int32_t, int32_t>>& before,
+      PolygonSoup& soup, const std::vector<std::pair<int32_t, int32_t>>& before,
       const std::vector<PolyMesh::VertexHandle>& moved) const {
-    const auto& m = out_.mesh;
     std::vector<char> is_moved(corners_.size(), 0);
-    std::vector<int32_t> moved_faces;
     for (auto v : moved)
-      for (const int32_t f : faces_of(v))
-        if (!is_moved[size_t(f)]) {
-          is_moved[size_t(f)] = 1;
-          moved_faces.push_back(f);
-        }
+      for (const int32_t f : faces_of(v)) is_moved[size_t(f)] = 1;
     std::vector<std::pair<int32_t, int32_t>> pairs;
     for (const auto& [a, b] : before)
       if (!is_moved[size_t(a)] && !is_moved[size_t(b)]) pairs.emplace_back(a, b);
-    const auto box_of_quad = [&](size_t f) {
-      Eigen::AlignedBox3d box;
-      for (const int32_t v : corners_[f])
-        if (v >= 0) box.extend(position(v));
-      return box;
-    };
-    // The moved quads' boxes in a hash grid of cells as large as the largest of them.
-    std::vector<Eigen::AlignedBox3d> boxes;
-    double cell = 0;
-    for (const int32_t f : moved_faces) {
-      boxes.push_back(box_of_quad(size_t(f)));
-      cell = std::max(cell, boxes.back().sizes().maxCoeff());
-    }
-    if (!(cell > 0)) return pairs;
-    const auto key = [&](const Vector3d& p) {
-      const Eigen::Array3i c = (p.array() / cell).floor().cast<int>();
-      return (int64_t(c.x()) * 73856093) ^ (int64_t(c.y()) * 19349663) ^ (int64_t(c.z()) * 83492791);
-    };
-    std::unordered_map<int64_t, std::vector<int32_t>> grid;
-    for (size_t i = 0; i < boxes.size(); ++i) grid[key(boxes[i].center())].push_back(int32_t(i));
-    PolygonSoup soup;
-    soup.points.reserve(m.n_vertices());
-    for (auto v : m.vertices()) soup.points.push_back(to_eigen(m.point(v)));
-    std::vector<int32_t> global;  // soup face → quad
-    for (size_t f = 0; f < corners_.size(); ++f) {
-      const Eigen::AlignedBox3d box = box_of_quad(f);
-      bool near = is_moved[f];
-      // A box no larger than a cell meets the boxes centred in the 3×3×3 cells around its own.
-      const Eigen::Array3i c = (box.center().array() / cell).floor().cast<int>();
-      for (int dx = -1; dx <= 1 && !near; ++dx)
-        for (int dy = -1; dy <= 1 && !near; ++dy)
-          for (int dz = -1; dz <= 1 && !near; ++dz) {
-            const auto it = grid.find(key(Vector3d((c.x() + dx + 0.5) * cell,
-                                                   (c.y() + dy + 0.5) * cell,
-                                                   (c.z() + dz + 0.5) * cell)));
-            if (it == grid.end()) continue;
-            for (const int32_t i : it->second)
-              if (boxes[size_t(i)].intersects(box)) {
-                near = true;
-                break;
-              }
-          }
-      if (!near) continue;
-      soup.faces.push_back({corners_[f].begin(), corners_[f].begin() + (is_quad(int32_t(f)) ? 4 : 3)});
-      global.push_back(int32_t(f));
-    }
-    for (const auto& [a, b] : mesh::self_intersecting_pairs(soup)) {
-      const int32_t fa = global[size_t(a)], fb = global[size_t(b)];
-      if (is_moved[size_t(fa)] || is_moved[size_t(fb)])
-        pairs.emplace_back(std::min(fa, fb), std::max(fa, fb));
-    }
+    for (size_t v = 0; v < soup.points.size(); ++v) soup.points[v] = position(int32_t(v));
+    const auto again = mesh::self_intersecting_pairs(soup, is_moved);
+    pairs.insert(pairs.end(), again.begin(), again.end());
     std::sort(pairs.begin(), pairs.end());
     return pairs;
   }
