@@ -649,13 +649,6 @@ assembly::Piece triangles_tube_piece(const segmentation::Result& seg, int32_t se
   return piece;
 }
 
-// Stage 8, one pass: each tube segment with its two interface loops. The samples on an interface
-// are the MIQ junction's boundary vertices there (stage 7), or the loop's own vertices where the
-// junction kept its triangles. A tube that has neither a valid quad mesh nor triangles that can
-// meet its MIQ neighbours adds those neighbours' patches to `demote` (junction_fallback=triangles)
-// and is left out of s.pieces; otherwise that is an InternalError. Tubes in `isotropic_tubes`
-// crossed another piece at the chosen anisotropy and are meshed with rings e_target apart; those
-// in `crossing_tubes` crossed another piece at anisotropy 1 too and keep their triangles.
 // The tube meshes of earlier rounds of stage 8, by segment and anisotropy, with the interface
 // samples they were meshed for: the crossing rounds mesh every tube again, but a tube's mesh is a
 // function of its segment (fixed), its samples (new only where a junction went back to its
@@ -681,6 +674,13 @@ class TubeCache {
   std::map<std::pair<int32_t, double>, Entry> entries_;
 };
 
+// Stage 8, one pass: each tube segment with its two interface loops. The samples on an interface
+// are the MIQ junction's boundary vertices there (stage 7), or the loop's own vertices where the
+// junction kept its triangles. A tube that has neither a valid quad mesh nor triangles that can
+// meet its MIQ neighbours adds those neighbours' patches to `demote` (junction_fallback=triangles)
+// and is left out of s.pieces; otherwise that is an InternalError. Tubes in `isotropic_tubes`
+// crossed another piece at the chosen anisotropy and are meshed with rings e_target apart; those
+// in `crossing_tubes` crossed another piece at anisotropy 1 too and keep their triangles.
 nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<int32_t>& demote,
                                 const std::set<int32_t>& isotropic_tubes,
                                 const std::set<int32_t>& crossing_tubes, TubeCache& cache) {
