@@ -258,6 +258,9 @@ RawSkeleton contract(const TriMesh& mesh, const Options& o, const StageContext& 
                        CGAL::parameters::get_cost(SMS::Edge_length_cost<SurfaceMesh>())
                            .get_placement(SMS::Midpoint_placement<SurfaceMesh>()));
     coarse.collect_garbage();
+    spdlog::debug("skeleton: coarse copy: {} collapses to {} vertices, {:.2f} s",
+                  full.number_of_vertices() - coarse.number_of_vertices(),
+                  coarse.number_of_vertices(), since(t));
     PMP::isotropic_remeshing(faces(coarse), coarse_edge, coarse,
                              PMP::parameters::number_of_iterations(1)
                                  .number_of_relaxation_steps(1)
