@@ -453,12 +453,18 @@ TEST(Tubes, StraightCylinderTwelveToFortyHasTheBresenhamPattern) {
   }
 }
 
-TEST(Tubes, BentTubeWithEqualCountsIsAllQuads) {
+// A quarter turn of a tube of radius 2 around a circle of radius 10, 16 samples on each interface.
+TubeSpec quarter_bend() {
   TubeSpec spec;
   spec.shape = bent(2, 10, kPi / 2);
   spec.n_l = spec.n_r = 16;
   spec.around = 40;
   spec.along = 48;
+  return spec;
+}
+
+TEST(Tubes, BentTubeWithEqualCountsIsAllQuads) {
+  const TubeSpec spec = quarter_bend();
   const Tube tube = make_tube(spec);
   Options options;
   options.target_edge_length = 0.8;
@@ -488,12 +494,7 @@ TEST(Tubes, BentTubeWithEqualCountsIsAllQuads) {
 // bend, rings s·h apart cut chords across the outer wall (sagitta ≈ (s·h·(R + r)/R)² / 8(R + r)),
 // so the deviation grows with s; the pipeline meshes a tube again with closer rings from it.
 TEST(Tubes, DeviationFromTheTrianglesGrowsWithTheRingSpacingOnABend) {
-  TubeSpec spec;
-  spec.shape = bent(2, 10, kPi / 2);
-  spec.n_l = spec.n_r = 16;
-  spec.around = 40;
-  spec.along = 48;
-  const Tube tube = make_tube(spec);
+  const Tube tube = make_tube(quarter_bend());
   Options options;
   options.target_edge_length = 0.8;
   double previous = 0;
