@@ -400,7 +400,8 @@ class Recombiner {
       const auto h = coarse_.halfedge(f);
       double longest = 0;
       for (auto g : CGAL::halfedges_around_face(h, coarse_))
-        longest = std::max(longest, (point(coarse_.target(g)) - point(coarse_.source(g))).squaredNorm());
+        longest = std::max(
+            longest, (point(coarse_.target(g)) - point(coarse_.source(g))).squaredNorm());
       return area_normal(f).norm() <= kFlatArea * longest;
     };
     std::vector<Eigen::AlignedBox3d> boxes(coarse_.number_of_faces());
@@ -426,7 +427,8 @@ class Recombiner {
         const auto u = coarse_.source(h), v = coarse_.target(h);
         for (auto p : around)
           for (auto q : around) {
-            const bool folded_edge = around.size() == 4 && ((p == u && q == v) || (p == v && q == u));
+            const bool folded_edge =
+                around.size() == 4 && ((p == u && q == v) || (p == v && q == u));
             if (p == q || folded_edge) continue;
             const auto [pq, exists] = CGAL::halfedge(p, q, coarse_);
             if (!exists || CGAL::is_border(p, coarse_)) continue;

@@ -73,7 +73,8 @@ std::vector<uint32_t> z_order(size_t n, PointAt&& point) {
   std::vector<uint64_t> key(n);
   tbb::parallel_for(tbb::blocked_range<size_t>(0, n, 8192), [&](const auto& range) {
     for (size_t i = range.begin(); i != range.end(); ++i) {
-      const Eigen::Vector3d q = ((point(i) - lo).cwiseProduct(scale)).cwiseMax(0.0).cwiseMin(1023.0);
+      const Eigen::Vector3d q =
+          ((point(i) - lo).cwiseProduct(scale)).cwiseMax(0.0).cwiseMin(1023.0);
       key[i] = (spread(uint64_t(q.x())) | spread(uint64_t(q.y())) << 1 |
                 spread(uint64_t(q.z())) << 2) << 32 | uint64_t(i);
     }

@@ -1045,9 +1045,9 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
       ctx.cancel.throw_if_cancelled("tubes");
       const auto checked = std::chrono::steady_clock::now();
       const Crossings c = crossing_pieces(s, memo);
+      const std::chrono::duration<double> took = std::chrono::steady_clock::now() - checked;
       spdlog::debug("tubes: crossing check, round {}: {} pairs, {} tubes, {} patches, {:.2f} s",
-                    rounds + 1, c.pairs, c.tubes.size(), c.patches.size(),
-                    std::chrono::duration<double>(std::chrono::steady_clock::now() - checked).count());
+                    rounds + 1, c.pairs, c.tubes.size(), c.patches.size(), took.count());
       if (rounds == 0) crossing_pairs_found = c.pairs;
       ++rounds;
       const size_t before = crossing_tubes.size() + isotropic_tubes.size();

@@ -489,7 +489,8 @@ class TubeMesher {
         const auto& p = mesh.point(v);
         corner.emplace_back(p[0], p[1], p[2]);
       }
-      for (size_t k = 1; k + 1 < corner.size(); ++k) fan.push_back({corner[0], corner[k], corner[k + 1]});
+      for (size_t k = 1; k + 1 < corner.size(); ++k)
+        fan.push_back({corner[0], corner[k], corner[k + 1]});
     }
     const mesh::TriangleTree tree(fan);
     double farthest = 0;
