@@ -1,6 +1,7 @@
 // Stage 4: smoothing and isotropic remeshing (core/conditioning/conditioning.h).
 #include "angiomesh/conditioning/conditioning.h"
 
+#include "angiomesh/mesh/closed_mesh.h"
 #include "angiomesh/mesh/geometry.h"
 #include "angiomesh/mesh/io.h"
 #include "angiomesh/mesh/report.h"
@@ -49,6 +50,10 @@ using Point = K::Point_3;
 using SurfaceMesh = CGAL::Surface_mesh<Point>;
 using Clock = std::chrono::steady_clock;
 constexpr const char* kStage = "conditioning";
+using mesh::ClosedMesh;
+using mesh::ClosedMeshDefects;
+using mesh::build_closed_mesh;
+using mesh::collapse_short_edges;
 
 double since(Clock::time_point start) {
   return std::chrono::duration<double>(Clock::now() - start).count();
@@ -123,127 +128,6 @@ double mean_edge_length(const PolygonSoup& soup) {
   return count ? sum / double(count) : 0;  // interior edges are counted twice, evenly
 }
 
-// A compact closed triangle mesh: halfedge h = 3f + c runs from corner c of face f to corner
-// (c + 1) % 3, so `corner` is the face array and next/prev are implicit; `opposite` pairs them.
-// Built only for a closed, oriented, edge- and vertex-manifold surface (see build_closed_mesh).
-struct ClosedMesh {
-  std::vector<Eigen::Vector3d> points;
-  std::vector<int32_t> corner;    // 3F: origin vertex of halfedge h
-  std::vector<int32_t> opposite;  // 3F
-  std::vector<int32_t> outgoing;  // V: one halfedge leaving the vertex (-1: vertex removed)
-  std::vector<char> face_alive;   // F
-  int64_t live_vertices = 0, live_faces = 0;
-
-  static int32_t next(int32_t h) { return h % 3 == 2 ? h - 2 : h + 1; }
-  static int32_t prev(int32_t h) { return h % 3 == 0 ? h + 2 : h - 1; }
-  int32_t target(int32_t h) const { return corner[size_t(next(h))]; }
-  // The next halfedge leaving the same vertex (counter-clockwise around a closed manifold).
-  int32_t rotate(int32_t h) const { return opposite[size_t(prev(h))]; }
-};
-
-// What build_closed_mesh found wrong; empty when the soup is a closed oriented sphere.
-struct ClosedMeshDefects {
-  int64_t boundary_or_non_manifold_edges = 0;  // directed edges without exactly one opposite
-  int64_t non_manifold_vertices = 0;           // vertices with more than one fan
-  int64_t degenerate_faces = 0;
-  int64_t components = 0;
-  int64_t euler_characteristic = 0;
-  bool sphere() const {
-    return boundary_or_non_manifold_edges == 0 && non_manifold_vertices == 0 &&
-           degenerate_faces == 0 && components == 1 && euler_characteristic == 2;
-  }
-};
-
-// Halfedge connectivity of a triangle soup in O(F · valence), through per-vertex lists of the
-// outgoing halfedges (CSR). `defects` says whether it is a closed oriented 2-manifold sphere with
-// no degenerate face (area < 1e-12 mm² or a repeated vertex, as mesh::report counts them); the
-// mesh is only usable when defects.sphere().
-ClosedMesh build_closed_mesh(const PolygonSoup& soup, ClosedMeshDefects& defects) {
-  ClosedMesh m;
-  const size_t nv = soup.points.size(), nh = 3 * soup.faces.size();
-  reserve_in_huge_pages(m.points, nv);
-  m.points.assign(soup.points.begin(), soup.points.end());
-  reserve_in_huge_pages(m.corner, nh);
-  m.corner.resize(nh);
-  for (size_t f = 0; f < soup.faces.size(); ++f)
-    for (size_t c = 0; c < 3; ++c) m.corner[3 * f + c] = soup.faces[f][c];
-  std::vector<int32_t> offset(nv + 1, 0), out;
-  reserve_in_huge_pages(out, nh);
-  out.resize(nh);
-  for (int32_t v : m.corner) ++offset[size_t(v) + 1];
-  for (size_t v = 0; v < nv; ++v) offset[v + 1] += offset[v];
-  {
-    std::vector<int32_t> fill(offset.begin(), offset.end() - 1);
-    for (size_t h = 0; h < nh; ++h) out[size_t(fill[size_t(m.corner[h])]++)] = int32_t(h);
-  }
-  reserve_in_huge_pages(m.opposite, nh);
-  m.opposite.assign(nh, -1);
-  for (size_t h = 0; h < nh; ++h) {
-    const int32_t a = m.corner[h], b = m.target(int32_t(h));
-    int found = 0, same = 0;
-    for (int32_t k = offset[size_t(b)]; k < offset[size_t(b) + 1]; ++k)
-      if (m.target(out[size_t(k)]) == a) {
-        m.opposite[h] = out[size_t(k)];
-        ++found;
-      }
-    for (int32_t k = offset[size_t(a)]; k < offset[size_t(a) + 1]; ++k)
-      same += m.target(out[size_t(k)]) == b;
-    if (found != 1 || same != 1) {
-      m.opposite[h] = -1;
-      ++defects.boundary_or_non_manifold_edges;
-    }
-  }
-  for (size_t f = 0; f < soup.faces.size(); ++f) {
-    const auto& p = soup.points;
-    const int32_t* v = &m.corner[3 * f];
-    if (v[0] == v[1] || v[1] == v[2] || v[2] == v[0] ||
-        0.5 * (p[size_t(v[1])] - p[size_t(v[0])]).cross(p[size_t(v[2])] - p[size_t(v[0])]).norm() <
-            1e-12)
-      ++defects.degenerate_faces;
-  }
-  if (defects.boundary_or_non_manifold_edges > 0) return m;
-  // One fan per vertex: rotating around it visits all its outgoing halfedges.
-  m.outgoing.assign(nv, -1);
-  int64_t used = 0;
-  for (size_t v = 0; v < nv; ++v) {
-    const int32_t degree = offset[v + 1] - offset[v];
-    if (degree == 0) continue;
-    ++used;
-    m.outgoing[v] = out[size_t(offset[v])];
-    int32_t steps = 0, h = m.outgoing[v];
-    do {
-      h = m.rotate(h);
-      ++steps;
-    } while (h != m.outgoing[v] && steps <= degree);
-    if (steps != degree) ++defects.non_manifold_vertices;
-  }
-  // Components over faces.
-  std::vector<char> seen(soup.faces.size(), 0);
-  std::vector<int32_t> stack;
-  for (size_t f0 = 0; f0 < soup.faces.size(); ++f0) {
-    if (seen[f0]) continue;
-    ++defects.components;
-    seen[f0] = 1;
-    stack.push_back(int32_t(f0));
-    while (!stack.empty()) {
-      const int32_t f = stack.back();
-      stack.pop_back();
-      for (int c = 0; c < 3; ++c) {
-        const int32_t g = m.opposite[size_t(3 * f + c)] / 3;
-        if (!seen[size_t(g)]) {
-          seen[size_t(g)] = 1;
-          stack.push_back(g);
-        }
-      }
-    }
-  }
-  defects.euler_characteristic = used - int64_t(nh / 2) + int64_t(soup.faces.size());
-  m.face_alive.assign(soup.faces.size(), 1);
-  m.live_vertices = used;
-  m.live_faces = int64_t(soup.faces.size());
-  return m;
-}
-
 // Taubin λ|μ smoothing [17] with uniform weights: x ← x + λ·Δx, then x ← x + μ·Δx per iteration.
 // Neighbours in CSR form; each step is a Jacobi update (every vertex reads the previous
 // positions), so the result does not depend on the thread count.
@@ -298,121 +182,6 @@ void smooth_taubin(ClosedMesh& m, const Options& o, const StageContext& context,
     step(o.smoothing_lambda);
     step(o.smoothing_mu);
   }
-}
-
-// Pre-pass before isotropic remeshing: collapses edges shorter than `low` to their midpoints, in
-// order of increasing length (ties by index, so deterministic), while
-//   - the link condition holds (the one-rings of both ends share exactly the two opposite
-//     vertices), so the topology is kept;
-//   - no edge of the merged star becomes longer than `high`;
-//   - no triangle of the star flips or turns by more than `max_turn` (cosine bound), and none
-//     becomes degenerate.
-// Marching tetrahedra leave many edges far shorter than a voxel; this brings the vertex count
-// near the target's at a fraction of the cost of CGAL's collapse step. Returns the collapses.
-int64_t collapse_short_edges(ClosedMesh& m, double low, double high, int passes) {
-  constexpr double kMinCosTurn = 0.2;  // ≈ 78°: a face may turn, not fold over
-  const double low2 = low * low, high2 = high * high;
-  int64_t total = 0;
-  std::vector<std::pair<double, int32_t>> candidates;
-  reserve_in_huge_pages(candidates, m.corner.size() / 2);  // at most one per edge
-  std::vector<int32_t> ring_a, ring_b, star;
-  for (int pass = 0; pass < passes; ++pass) {
-    candidates.clear();
-    for (size_t h = 0; h < m.corner.size(); ++h) {
-      if (!m.face_alive[h / 3] || int32_t(h) > m.opposite[h]) continue;
-      const double l2 = (m.points[size_t(m.corner[h])] - m.points[size_t(m.target(int32_t(h)))])
-                            .squaredNorm();
-      if (l2 < low2) candidates.emplace_back(l2, int32_t(h));
-    }
-    // Keys are distinct (halfedge ties), so the parallel sort gives the one sorted order.
-    tbb::parallel_sort(candidates.begin(), candidates.end());
-    int64_t collapsed = 0;
-    // Length order visits the mesh in random order, so most of the time goes to cache misses;
-    // the data of a candidate a few ahead is prefetched (a hint: it changes no result). Its face
-    // and corners first, its points (which need the corners) closer to their use.
-    constexpr size_t kAhead = 16;
-    for (size_t i = 0; i < candidates.size(); ++i) {
-      if (i + 2 * kAhead < candidates.size()) {
-        const int32_t f = candidates[i + 2 * kAhead].second;
-        __builtin_prefetch(&m.face_alive[size_t(f / 3)]);
-        __builtin_prefetch(&m.corner[size_t(f)]);
-        __builtin_prefetch(&m.opposite[size_t(f)]);
-      }
-      if (i + kAhead < candidates.size()) {
-        const int32_t f = candidates[i + kAhead].second;
-        __builtin_prefetch(&m.points[size_t(m.corner[size_t(f)])]);
-        __builtin_prefetch(&m.points[size_t(m.target(f))]);
-      }
-      const int32_t h = candidates[i].second;
-      if (m.live_vertices <= 8) break;
-      if (!m.face_alive[size_t(h / 3)]) continue;
-      const int32_t a = m.corner[size_t(h)], b = m.target(h);
-      const Eigen::Vector3d pa = m.points[size_t(a)], pb = m.points[size_t(b)];
-      if ((pa - pb).squaredNorm() >= low2) continue;
-      const int32_t g = m.opposite[size_t(h)];
-      const int32_t c = m.corner[size_t(ClosedMesh::prev(h))],
-                    d = m.corner[size_t(ClosedMesh::prev(g))];
-      // One-rings (outgoing halfedges of a and b).
-      ring_a.clear();
-      ring_b.clear();
-      for (int32_t k = h;;) {
-        ring_a.push_back(k);
-        k = m.rotate(k);
-        if (k == h) break;
-      }
-      for (int32_t k = g;;) {
-        ring_b.push_back(k);
-        k = m.rotate(k);
-        if (k == g) break;
-      }
-      int shared = 0;
-      for (int32_t x : ring_a)
-        for (int32_t y : ring_b) shared += m.target(x) == m.target(y);
-      if (shared != 2) continue;  // link condition (c and d only)
-      const Eigen::Vector3d mid = 0.5 * (pa + pb);
-      // Faces of the star that survive: those around a and b except the two on the edge.
-      auto check = [&](const std::vector<int32_t>& ring) {
-        for (int32_t k : ring) {
-          const int32_t f = k / 3;
-          if (f == h / 3 || f == g / 3) continue;
-          const int32_t u = m.target(k), w = m.corner[size_t(ClosedMesh::prev(k))];
-          const Eigen::Vector3d& pu = m.points[size_t(u)];
-          const Eigen::Vector3d& pw = m.points[size_t(w)];
-          if ((pu - mid).squaredNorm() > high2) return false;
-          const Eigen::Vector3d& po = m.points[size_t(m.corner[size_t(k)])];
-          const Eigen::Vector3d before = (pu - po).cross(pw - po);
-          const Eigen::Vector3d after = (pu - mid).cross(pw - mid);
-          const double la = after.norm(), lb = before.norm();
-          if (!(la > 1e-6 * (pu - mid).squaredNorm() + 2e-12)) return false;
-          if (lb > 0 && before.dot(after) < kMinCosTurn * la * lb) return false;
-        }
-        return true;
-      };
-      if (!check(ring_a) || !check(ring_b)) continue;
-      // Collapse a → b: b moves to the midpoint, a and faces h/3, g/3 go.
-      const int32_t hn = ClosedMesh::next(h), hp = ClosedMesh::prev(h);
-      const int32_t gn = ClosedMesh::next(g), gp = ClosedMesh::prev(g);
-      const int32_t o1 = m.opposite[size_t(hn)], o2 = m.opposite[size_t(hp)];
-      const int32_t o3 = m.opposite[size_t(gn)], o4 = m.opposite[size_t(gp)];
-      for (int32_t k : ring_a) m.corner[size_t(k)] = b;
-      m.opposite[size_t(o1)] = o2;
-      m.opposite[size_t(o2)] = o1;
-      m.opposite[size_t(o3)] = o4;
-      m.opposite[size_t(o4)] = o3;
-      m.face_alive[size_t(h / 3)] = m.face_alive[size_t(g / 3)] = 0;
-      m.outgoing[size_t(a)] = -1;
-      m.outgoing[size_t(b)] = o2;
-      m.outgoing[size_t(c)] = o1;
-      m.outgoing[size_t(d)] = o3;
-      m.points[size_t(b)] = mid;
-      --m.live_vertices;
-      m.live_faces -= 2;
-      ++collapsed;
-    }
-    total += collapsed;
-    if (collapsed == 0) break;
-  }
-  return total;
 }
 
 // CGAL::Surface_mesh straight from the halfedge arrays (no soup orientation or map lookups).
