@@ -239,24 +239,29 @@ TEST(PipelineTest, MiqJunctionsMeetTheTubesInOneClosedQuadDominantMesh) {
 }
 
 // A tube farther from its triangles than tube_max_deviation·h is meshed again with closer rings:
-// on the tree phantom a tight bound (0.3 h) re-meshes a tube, brings the largest deviation
-// within the bound, and the mesh stays valid; 0 turns it off.
+// on the tree phantom a bound just under the largest deviation of a run without it (0.95 ×)
+// re-meshes a tube, brings the largest deviation within the bound, and the mesh stays valid; 0
+// turns it off. (The bound is taken from the run without it, since any change upstream moves
+// the tubes' deviations.)
 TEST(PipelineTest, TubesFartherThanTubeMaxDeviationGetCloserRings) {
   pipeline::Params off;
   off.tube_max_deviation = 0;
-  pipeline::Params tight;
-  tight.tube_max_deviation = 0.3;
   const auto a = pipeline::run(phantom_input(), off);
-  const auto b = pipeline::run(phantom_input(), tight);
-  ASSERT_TRUE(a.mesh && b.mesh);
+  ASSERT_TRUE(a.mesh);
   const auto& ta = a.stages[7].stats;
-  const auto& tb = b.stages[7].stats;
   ASSERT_EQ(ta["anisotropy"], 3.0);
-  const double h = tb["target_edge_length"];
   EXPECT_EQ(ta["remeshed_for_deviation"], 0);
-  EXPECT_GT(ta["deviation_max"].get<double>(), 0.3 * h) << "a tube the tight bound catches";
+  const double h = ta["target_edge_length"];
+  const double bound = 0.95 * ta["deviation_max"].get<double>() / h;
+  ASSERT_GT(bound, 0.05) << "the tree's tubes deviate from their triangles";
+  pipeline::Params tight;
+  tight.tube_max_deviation = bound;
+  const auto b = pipeline::run(phantom_input(), tight);
+  ASSERT_TRUE(b.mesh);
+  const auto& tb = b.stages[7].stats;
   EXPECT_GE(tb["remeshed_for_deviation"].get<int>(), 1);
-  EXPECT_LE(tb["deviation_max"].get<double>(), 0.3 * h);
+  EXPECT_LE(tb["deviation_max"].get<double>(), bound * h);
+  EXPECT_LT(tb["deviation_max"].get<double>(), ta["deviation_max"].get<double>());
   EXPECT_GT(b.mesh->faces.size(), a.mesh->faces.size()) << "closer rings, more faces";
   expect_valid_final_mesh(b.report["result"]);
 }

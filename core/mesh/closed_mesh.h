@@ -62,6 +62,12 @@ ClosedMesh build_closed_mesh(const PolygonSoup& soup, ClosedMeshDefects& defects
 int64_t collapse_short_edges(ClosedMesh& m, double low, double high, int passes,
                              int64_t min_vertices = 8);
 
+// Shortest-edge-first collapses to the midpoint (a priority queue updated after each collapse, as
+// CGAL's Surface_mesh_simplification with Edge_length_cost and Midpoint_placement) until
+// `target_vertices` are left or no edge can go; the same validity checks as
+// collapse_short_edges, without the length bound. Returns the collapses.
+int64_t collapse_to_vertex_count(ClosedMesh& m, int64_t target_vertices);
+
 // The live vertices and faces as a soup (vertices renumbered in index order).
 PolygonSoup to_soup(const ClosedMesh& m);
 

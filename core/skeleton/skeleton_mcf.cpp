@@ -2,6 +2,8 @@
 // (steps 1-3 of core/skeleton/skeleton.h).
 #include "angiomesh/skeleton/skeleton_internal.h"
 
+#include "angiomesh/mesh/closed_mesh.h"
+#include "angiomesh/mesh/io.h"
 #include "angiomesh/util/error.h"
 
 #include <sys/mman.h>
@@ -136,10 +138,6 @@ struct OrderedAllocator {
 #include <CGAL/Random.h>
 #include <CGAL/Simple_cartesian.h>
 #include <CGAL/Surface_mesh.h>
-#include <CGAL/Surface_mesh_simplification/Policies/Edge_collapse/Count_stop_predicate.h>
-#include <CGAL/Surface_mesh_simplification/Policies/Edge_collapse/Edge_length_cost.h>
-#include <CGAL/Surface_mesh_simplification/Policies/Edge_collapse/Midpoint_placement.h>
-#include <CGAL/Surface_mesh_simplification/edge_collapse.h>
 #include <spdlog/spdlog.h>
 
 #include <chrono>
@@ -181,6 +179,34 @@ SurfaceMesh to_surface_mesh(const TriMesh& mesh) {
       throw InvalidInput(kStage, "mesh is not a 2-manifold (a face could not be added)");
   }
   return sm;
+}
+
+SurfaceMesh to_surface_mesh(const PolygonSoup& soup) {
+  SurfaceMesh sm;
+  sm.reserve(SurfaceMesh::size_type(soup.points.size()),
+             SurfaceMesh::size_type(3 * soup.faces.size() / 2),
+             SurfaceMesh::size_type(soup.faces.size()));
+  for (const auto& p : soup.points) sm.add_vertex(Point(p.x(), p.y(), p.z()));
+  for (const auto& f : soup.faces)
+    if (sm.add_face(SurfaceMesh::Vertex_index(SurfaceMesh::size_type(f[0])),
+                    SurfaceMesh::Vertex_index(SurfaceMesh::size_type(f[1])),
+                    SurfaceMesh::Vertex_index(SurfaceMesh::size_type(f[2]))) ==
+        SurfaceMesh::null_face())
+      throw InternalError(kStage, "coarse copy is not a 2-manifold");
+  return sm;
+}
+
+// The mesh with its shortest edges collapsed to their midpoints, shortest first (the lengths
+// updated after each collapse), until `target_vertices` are left: mesh::collapse_to_vertex_count,
+// CGAL's Surface_mesh_simplification with Edge_length_cost and Midpoint_placement on flat arrays
+// (link condition, no star face flips or degenerates), ~4× faster (AVM: 114k collapses).
+PolygonSoup coarsened(const TriMesh& mesh, int64_t target_vertices) {
+  mesh::ClosedMeshDefects defects;
+  mesh::ClosedMesh m = mesh::build_closed_mesh(mesh::to_soup(mesh), defects);
+  if (defects.boundary_or_non_manifold_edges > 0 || defects.non_manifold_vertices > 0)
+    throw InvalidInput(kStage, "mesh is not a closed 2-manifold");
+  mesh::collapse_to_vertex_count(m, target_vertices);
+  return mesh::to_soup(m);
 }
 
 // Nearest-point queries over the coarse vertices through a uniform grid of cell size h.
@@ -235,29 +261,23 @@ RawSkeleton contract(const TriMesh& mesh, const Options& o, const StageContext& 
   const SurfaceMesh full = to_surface_mesh(mesh);
   if (!CGAL::is_closed(full)) throw InvalidInput(kStage, "mesh is not closed");
 
-  // 1. Coarse copy (see skeleton.h): shortest-edge-first collapses to the midpoint (CGAL checks
-  //    the link condition, so the topology survives; on the isotropic conditioned mesh this is
-  //    2x faster than Lindstrom-Turk at the same result for the skeleton) to max_contraction_vertices
-  //    vertices (3V edges), then one round of isotropic remeshing at the mean edge length of
+  // 1. Coarse copy (see skeleton.h): shortest-edge-first collapses to the midpoint on flat
+  //    halfedge arrays (link condition, so the topology survives; no star face flips) down to
+  //    the target count, then one round of isotropic remeshing at the mean edge length of
   //    equilateral triangles of that count, V ≈ 2A / (√3 L²), to even out the triangles for the
   //    contraction's cotangent weights.
   auto t = Clock::now();
-  SurfaceMesh coarse = full;
   // The copy keeps at least a quarter of the vertices: a fixed count would erase the thin
   // vessels of a large tree (the paper-scale phantom kept 31 of its 200 junctions at 7k).
   const int64_t coarse_target = std::max<int64_t>(o.max_contraction_vertices,
                                                   int64_t(full.number_of_vertices()) / 4);
   const bool coarsen = int64_t(full.number_of_vertices()) > coarse_target;
   double coarse_edge = 0;
+  SurfaceMesh coarse;
   if (coarsen) {
     const double area = PMP::area(full);
     coarse_edge = std::sqrt(2 * area / (std::sqrt(3.0) * double(coarse_target)));
-    namespace SMS = CGAL::Surface_mesh_simplification;
-    SMS::edge_collapse(coarse,
-                       SMS::Count_stop_predicate<SurfaceMesh>(std::size_t(3 * coarse_target)),
-                       CGAL::parameters::get_cost(SMS::Edge_length_cost<SurfaceMesh>())
-                           .get_placement(SMS::Midpoint_placement<SurfaceMesh>()));
-    coarse.collect_garbage();
+    coarse = to_surface_mesh(coarsened(mesh, coarse_target));
     spdlog::debug("skeleton: coarse copy: {} collapses to {} vertices, {:.2f} s",
                   full.number_of_vertices() - coarse.number_of_vertices(),
                   coarse.number_of_vertices(), since(t));
@@ -266,6 +286,8 @@ RawSkeleton contract(const TriMesh& mesh, const Options& o, const StageContext& 
                                  .number_of_relaxation_steps(1)
                                  .protect_constraints(false));
     coarse.collect_garbage();
+  } else {
+    coarse = full;
   }
   raw.contraction_vertices = int64_t(coarse.number_of_vertices());
   raw.seconds_coarsening = since(t);
