@@ -703,6 +703,19 @@ bool has_singularity_next_to_an_interface(const TriMesh& m) {
   return false;
 }
 
+// True when two interfaces of the patch come closer than h (vertex to vertex): no room for a row
+// of quads between them.
+bool has_interfaces_closer_than(const TriMesh& m, double h) {
+  const auto loops = junctions::boundary_loops(m);
+  for (size_t i = 0; i < loops.size(); ++i)
+    for (size_t j = i + 1; j < loops.size(); ++j)
+      for (int32_t a : loops[i])
+        for (int32_t b : loops[j])
+          if ((m.point(OpenMesh::VertexHandle(a)) - m.point(OpenMesh::VertexHandle(b))).norm() < h)
+            return true;
+  return false;
+}
+
 TEST(Parametrisation, TreePhantomsJunctionsAndCapsAreIntegerGridMaps) {
   const auto& patches = tree_patches();
   ASSERT_FALSE(patches.junctions.empty());
@@ -710,9 +723,11 @@ TEST(Parametrisation, TreePhantomsJunctionsAndCapsAreIntegerGridMaps) {
   int64_t fold_free = 0;
   for (const auto& p : all) {
     const TriMesh& m = p.mesh;
-    const auto c = check_parametrisation(m, bbox_diagonal(m) / 8);
+    const double h = bbox_diagonal(m) / 8;
+    const auto c = check_parametrisation(m, h);
     const auto rep = mesh::report(mesh::to_soup(m), nullptr, {false});
-    const bool next_to_interface = has_singularity_next_to_an_interface(m);
+    const bool next_to_interface =
+        has_singularity_next_to_an_interface(m) || has_interfaces_closer_than(m, h);
     std::printf("[ junctions ] %s: %zu faces, %lld interfaces, %lld transitions, %lld of %lld "
                 "integers rounded, %lld stiffening passes, %lld solves, energy %.4g (relaxed "
                 "%.4g), %lld folded, worst residual %.1e, worst integer offset %.1e, %.3f s\n",
@@ -734,7 +749,9 @@ TEST(Parametrisation, TreePhantomsJunctionsAndCapsAreIntegerGridMaps) {
     EXPECT_NEAR(c.mean_gradient, 1.0, 0.3) << p.name << ": |∇u| ≈ 1/h on average";
     if (next_to_interface) {
       // Known limitation: a singularity one ring from an interface cannot sit on its own integer
-      // point without folding its ring; the folds stay few (the patches come from the phantom's
+      // point without folding its ring, nor can quads fit between two interfaces closer than h
+      // (this test's h is an eighth of the patch's diagonal, coarser than the pipeline's, which
+      // keeps interfaces an edge apart); the folds stay few (the patches come from the phantom's
       // skeleton, which is not bit-reproducible between processes, so the bound has slack).
       EXPECT_LE(double(c.flipped), 0.03 * double(m.n_faces())) << p.name;
     } else {

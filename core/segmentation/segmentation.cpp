@@ -74,7 +74,14 @@ struct Loop {
   std::vector<Eigen::Vector3d> points;
 };
 
-enum class Failure { kNone, kNoLoop, kCrossesInterface, kNearVertex };
+enum class Failure { kNone, kNoLoop, kCrossesInterface, kNearInterface, kNearVertex };
+
+// A loop that passes closer than this many mean edge lengths to an earlier interface is moved
+// like one that crosses it: two interfaces of one junction a fraction of an edge apart leave no
+// room for a row of quads between them (the tree phantom's trifurcation once had two loops
+// 0.25 mm apart at h = 0.5 mm, and MIQ folded the −1/4 singularity squeezed between them), and
+// the two interfaces of a tube that close make its rings fold.
+constexpr double kMinInterfaceGap = 1.0;
 
 class Cutter {
  public:
@@ -121,6 +128,7 @@ class Cutter {
     }
     if (!best) return *why = Failure::kNoLoop, std::nullopt;
     if (best_crosses) return *why = Failure::kCrossesInterface, std::nullopt;
+    if (near_interface(best->points)) return *why = Failure::kNearInterface, std::nullopt;
     if (winding(plane, best->points) < 0) {  // counter-clockwise about the normal
       std::reverse(best->edges.begin(), best->edges.end());
       std::reverse(best->points.begin(), best->points.end());
@@ -138,6 +146,8 @@ class Cutter {
       const VertexHandle v = mesh_.split(loop.edges[i], TriMesh::Point(p.x(), p.y(), p.z()));
       vertices.push_back(v.idx());
       grid_->add(v.idx(), p);
+      interface_vertex_.resize(mesh_.n_vertices(), 0);
+      interface_vertex_[size_t(v.idx())] = 1;
     }
     edge_interface_.resize(mesh_.n_edges(), -1);
     for (size_t i = 0; i < vertices.size(); ++i) {
@@ -150,6 +160,15 @@ class Cutter {
   }
 
  private:
+  // Whether a point lies within kMinInterfaceGap · h of a vertex of an earlier interface.
+  bool near_interface(const std::vector<Eigen::Vector3d>& points) const {
+    if (interface_vertex_.empty()) return false;
+    for (const auto& p : points)
+      for (int32_t v : grid_->ball(mesh_, p, kMinInterfaceGap * h_))
+        if (size_t(v) < interface_vertex_.size() && interface_vertex_[size_t(v)]) return true;
+    return false;
+  }
+
   // Follows the plane through the triangles from a crossed halfedge (negative to positive side)
   // until it closes. *inside turns false when the loop leaves the ball of radius `reach`.
   Loop trace(const Plane& plane, HalfedgeHandle start, double reach, bool* inside, bool* crosses) {
@@ -202,6 +221,7 @@ class Cutter {
   double h_ = 1;
   std::optional<VertexGrid> grid_;
   std::vector<int32_t> edge_interface_;
+  std::vector<char> interface_vertex_;  // per vertex: 1 if on an interface
   std::vector<int> edge_stamp_;
   int stamp_ = 0;
 };
