@@ -908,6 +908,11 @@ nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<i
 struct Crossings {
   std::set<int32_t> tubes;    // tube segments
   std::set<int32_t> patches;  // miq_patches entries
+  // The patches to put back to their triangles first: those crossing a tube or triangles, and of
+  // two re-meshed patches that cross each other the one with fewer faces (the AVM nidus, 185k
+  // triangles, crossed a cap of a few hundred: the cap alone goes back). The next round checks
+  // again, and a patch still crossing goes back then.
+  std::set<int32_t> first_patches;
   int64_t pairs = 0;
 };
 // What the last crossing check saw, so the next one tests only the pieces that changed since:
@@ -978,6 +983,24 @@ Crossings crossing_pieces(const State& s, CrossingMemo& memo) {
       c.patches.insert(it->second);
     }
   };
+  const auto patch_of_piece = [&](size_t k) {  // its miq_patches entry if re-meshed, else -1
+    const auto& piece = s.pieces[k];
+    if (!remeshed[k] || piece.kind == int32_t(segmentation::Kind::kTube)) return -1;
+    const auto it = patch_of_segment.find(piece.segment);
+    return it == patch_of_segment.end() ? -1 : it->second;
+  };
+  const auto note = [&](size_t ka, size_t kb) {  // a crossing pair between pieces ka and kb
+    blame(ka);
+    blame(kb);
+    const int32_t pa = patch_of_piece(ka), pb = patch_of_piece(kb);
+    if (pa >= 0 && pb >= 0 && pa != pb) {
+      const auto fa = s.pieces[ka].mesh.n_faces(), fb = s.pieces[kb].mesh.n_faces();
+      c.first_patches.insert(fa < fb || (fa == fb && pa < pb) ? pa : pb);
+      return;
+    }
+    if (pa >= 0) c.first_patches.insert(pa);
+    if (pb >= 0) c.first_patches.insert(pb);
+  };
   std::vector<std::pair<CrossingMemo::Key, CrossingMemo::Key>> pairs;
   std::vector<std::pair<int32_t, int32_t>> found;
   if (memo.valid && unique_keys) {
@@ -994,8 +1017,7 @@ Crossings crossing_pieces(const State& s, CrossingMemo& memo) {
           changed[ib->second])
         continue;
       pairs.emplace_back(a, b);
-      blame(ia->second);
-      blame(ib->second);
+      note(ia->second, ib->second);
     }
     std::vector<char> focus(soup.faces.size());
     for (size_t f = 0; f < focus.size(); ++f) focus[f] = changed[size_t(piece_of[f])];
@@ -1005,9 +1027,21 @@ Crossings crossing_pieces(const State& s, CrossingMemo& memo) {
   }
   for (const auto& [a, b] : found) {
     const auto ka = size_t(piece_of[size_t(a)]), kb = size_t(piece_of[size_t(b)]);
+    if (spdlog::should_log(spdlog::level::debug) && &a == &found.front().first) {
+      for (size_t i = 0; i < std::min<size_t>(found.size(), 6); ++i) {
+        const auto [fa, fb] = found[i];
+        const auto& pa = soup.points[size_t(soup.faces[size_t(fa)][0])];
+        const auto& qa = s.pieces[size_t(piece_of[size_t(fa)])];
+        const auto& qb = s.pieces[size_t(piece_of[size_t(fb)])];
+        spdlog::debug("tubes: crossing at ({:.2f}, {:.2f}, {:.2f}) mm: {} segment {} ({}) and {} "
+                      "segment {} ({})", pa.x(), pa.y(), pa.z(), qa.kind, qa.segment,
+                      remeshed[size_t(piece_of[size_t(fa)])] ? "re-meshed" : "triangles",
+                      qb.kind, qb.segment,
+                      remeshed[size_t(piece_of[size_t(fb)])] ? "re-meshed" : "triangles");
+      }
+    }
     pairs.emplace_back(key[ka], key[kb]);
-    blame(ka);
-    blame(kb);
+    note(ka, kb);
   }
   c.pairs = int64_t(pairs.size());
   memo.hash = std::move(hash);
@@ -1027,7 +1061,11 @@ Crossings crossing_pieces(const State& s, CrossingMemo& memo) {
 // follow the wall more closely than chords s·e_target long; only if it still crosses does it keep
 // its triangles.
 nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) {
-  constexpr int kCrossingRounds = 4;
+  // Every round that does not end the loop moves a tube to isotropic rings or to its triangles,
+  // or a junction to its triangles, so the loop ends by itself; the bound only caps its time.
+  // (4 was too few on AVM: the junctions demoted in round 3 left a tube crossing their
+  // triangles, re-meshed in round 4 and never checked again.)
+  constexpr int kCrossingRounds = 8;
   nlohmann::json demoted = nlohmann::json::array();
   nlohmann::json demoted_for_crossings = nlohmann::json::array();
   std::set<int32_t> isotropic_tubes, crossing_tubes;
@@ -1059,7 +1097,7 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
       // Junctions go back to their triangles only once the tubes have nothing left to try: a
       // junction that crossed a tube may not cross it once the tube is meshed again.
       if (s.params.junction_fallback != JunctionFallback::kFail && !changed)
-        demote.assign(c.patches.begin(), c.patches.end());
+        demote.assign(c.first_patches.begin(), c.first_patches.end());
       crossing_demotion = !demote.empty();
       if (!changed && demote.empty() && c.pairs > 0)
         spdlog::warn("tubes: {} crossing face pairs left between pieces that cannot fall back",
@@ -1070,6 +1108,9 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
       }
     }
     if (demote.empty()) {
+      if (rounds == kCrossingRounds)
+        spdlog::warn("tubes: the crossing check stopped after {} rounds; the assembly's report "
+                     "counts any crossing left", kCrossingRounds);
       stats["junctions_kept_as_triangles_for_tubes"] = demoted;
       stats["junctions_kept_as_triangles_for_crossings"] = demoted_for_crossings;
       stats["tubes_kept_as_triangles_for_crossings"] = crossing_tubes.size();
