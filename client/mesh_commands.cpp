@@ -1,5 +1,6 @@
-// `angiomesh check MESH [--ref REF] [--json] [--no-self-intersections]`: the mesh report (topology,
-// validity, quality, distances to a reference) of any mesh file, for people and (--json) scripts.
+// `angiomesh check MESH [--ref REF] [--json] [--no-self-intersections] [--list-self-intersections N]`:
+// the mesh report (topology, validity, quality, distances to a reference) of any mesh file, for
+// people and (--json) scripts; where the crossings are, on request.
 #include "commands.h"
 
 #include "angiomesh/mesh/io.h"
@@ -20,7 +21,27 @@ struct CheckArgs {
   std::string reference;
   bool json = false;
   bool no_self_intersections = false;
+  int list_self_intersections = 0;
 };
+
+// Up to `limit` intersecting face pairs: indices, centroids (mm) and the faces' integer
+// properties (an assembled mesh's `segment` and `kind`), as text lines or JSON.
+nlohmann::json intersecting_pairs(const PolygonSoup& soup, int limit) {
+  nlohmann::json out = nlohmann::json::array();
+  const auto pairs = mesh::self_intersecting_pairs(soup);
+  auto face = [&](int32_t f) {
+    Eigen::Vector3d c = Eigen::Vector3d::Zero();
+    for (int32_t v : soup.faces[size_t(f)]) c += soup.points[size_t(v)];
+    c /= double(soup.faces[size_t(f)].size());
+    nlohmann::json j = {{"face", f}, {"centroid", {c.x(), c.y(), c.z()}}};
+    for (const auto& [name, values] : soup.face_ints)
+      if (size_t(f) < values.size()) j[name] = values[size_t(f)];
+    return j;
+  };
+  for (size_t i = 0; i < pairs.size() && int(i) < limit; ++i)
+    out.push_back({face(pairs[i].first), face(pairs[i].second)});
+  return out;
+}
 
 void check(const CheckArgs& args) {
   const auto start = std::chrono::steady_clock::now();
@@ -37,12 +58,27 @@ void check(const CheckArgs& args) {
     out["path"] = args.path;
     if (reference) out["reference"] = args.reference;
     out["seconds"] = seconds;
+    if (args.list_self_intersections > 0)
+      out["intersecting_pairs"] = intersecting_pairs(soup, args.list_self_intersections);
     std::cout << out.dump(2) << "\n";
     return;
   }
   std::cout << "mesh: " << args.path << "\n";
   if (reference) std::cout << "reference: " << args.reference << "\n";
   std::cout << mesh::to_text(r);
+  if (args.list_self_intersections > 0)
+    for (const auto& pair : intersecting_pairs(soup, args.list_self_intersections)) {
+      std::cout << "intersecting pair:";
+      for (const auto& f : pair) {
+        std::cout << " face " << f["face"].get<int>() << " at (" << f["centroid"][0].get<double>()
+                  << ", " << f["centroid"][1].get<double>() << ", "
+                  << f["centroid"][2].get<double>() << ")";
+        for (const auto& [key, value] : f.items())
+          if (key != "face" && key != "centroid") std::cout << " " << key << " " << value;
+        std::cout << ";";
+      }
+      std::cout << "\n";
+    }
 }
 
 }  // namespace
@@ -64,6 +100,10 @@ void add_mesh_commands(CLI::App& app) {
                 "Print one JSON object (the report's fields, distances in mm)");
   cmd->add_flag("--no-self-intersections", args->no_self_intersections,
                 "Skip the self-intersection test (the slowest part on large meshes)");
+  cmd->add_option("--list-self-intersections", args->list_self_intersections,
+                  "Also list up to N intersecting face pairs: face indices, centroids (mm) and "
+                  "the faces' integer properties (an assembled mesh's segment and kind)")
+      ->check(CLI::NonNegativeNumber);
   cmd->callback([args] { check(*args); });
 }
 
