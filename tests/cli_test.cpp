@@ -90,6 +90,24 @@ TEST(CliTest, BadInputExitsWithCodeTwo) {
   EXPECT_EQ(r.exit_code, 2) << r.output;
 }
 
+TEST(CliTest, CheckListsTheIntersectingFacePairs) {
+  testing::TempDir dir;
+  const auto path = dir / "crossing.off";
+  // A horizontal triangle and a vertical one through it.
+  std::ofstream(path) << "OFF\n6 2 0\n0 0 0\n2 0 0\n0 2 0\n0.5 0.2 -1\n0.5 0.8 -1\n0.5 0.5 1\n"
+                         "3 0 1 2\n3 3 4 5\n";
+  auto r = run_command(cli() + " check " + path.string() + " --list-self-intersections 5");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("intersecting pair: face 0 at"), std::string::npos) << r.output;
+  r = run_command(cli() + " check " + path.string() + " --json --list-self-intersections 5");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const auto j = nlohmann::json::parse(r.output);
+  ASSERT_EQ(j["intersecting_pairs"].size(), 1u) << r.output;
+  EXPECT_EQ(j["intersecting_pairs"][0][0]["face"], 0);
+  EXPECT_EQ(j["intersecting_pairs"][0][1]["face"], 1);
+  EXPECT_NEAR(j["intersecting_pairs"][0][1]["centroid"][2].get<double>(), -1.0 / 3, 1e-9);
+}
+
 TEST(CliTest, PhysicalSeedOutsideTheVolumeIsRejected) {
   const auto r = run_command(cli() + " run phantom:tree --until levelset --seed-mm 9999,0,0");
   EXPECT_EQ(r.exit_code, 2) << r.output;

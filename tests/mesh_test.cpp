@@ -1,5 +1,6 @@
 // Mesh files, conversions and the mesh report, on meshes built in code (and, in the Data* suites,
 // on the real surfaces in ../shared/data).
+#include "angiomesh/mesh/closed_mesh.h"
 #include "angiomesh/mesh/geometry.h"
 #include "angiomesh/mesh/io.h"
 #include "angiomesh/mesh/report.h"
@@ -212,6 +213,40 @@ TEST(MeshReport, UvSphereWithQuadsIsGenusZero) {
   EXPECT_NEAR(r.quad_ratio, 72.0 / 96, 1e-12);
   EXPECT_EQ(r.inverted_faces, 0);
   EXPECT_EQ(r.self_intersections, 0);
+}
+
+// Shortest-edge-first collapses (the skeleton's coarse copy) stop at the count asked for and keep
+// a closed genus-0 surface without degenerate faces, its orientation and roughly its shape; the
+// same input gives the same output.
+TEST(ClosedMesh, CollapsesToAVertexCountKeepingASphere) {
+  const PolygonSoup sphere = icosphere(4);
+  ClosedMeshDefects defects;
+  ClosedMesh m = build_closed_mesh(sphere, defects);
+  ASSERT_TRUE(defects.sphere());
+  const int64_t collapses = collapse_to_vertex_count(m, 600);
+  EXPECT_EQ(m.live_vertices, 600);
+  EXPECT_EQ(collapses, int64_t(sphere.points.size()) - 600);
+  const PolygonSoup coarse = to_soup(m);
+  const Report r = report(coarse);
+  EXPECT_EQ(r.vertices, 600);
+  EXPECT_TRUE(r.closed && r.manifold && r.oriented);
+  ASSERT_TRUE(r.genus.has_value());
+  EXPECT_EQ(*r.genus, 0);
+  EXPECT_EQ(r.degenerate_faces, 0);
+  EXPECT_EQ(r.self_intersections, 0);
+  // Outward: the faces' normals point away from the centre; the points stay near the sphere.
+  for (const auto& f : coarse.faces) {
+    const auto& a = coarse.points[size_t(f[0])];
+    const auto& b = coarse.points[size_t(f[1])];
+    const auto& c = coarse.points[size_t(f[2])];
+    EXPECT_GT((b - a).cross(c - a).dot(a + b + c), 0);
+  }
+  for (const auto& p : coarse.points) EXPECT_NEAR(p.norm(), 1.0, 0.05);
+  ClosedMesh again = build_closed_mesh(sphere, defects);
+  collapse_to_vertex_count(again, 600);
+  const PolygonSoup second = to_soup(again);
+  EXPECT_EQ(second.points, coarse.points);
+  EXPECT_EQ(second.faces, coarse.faces);
 }
 
 TEST(MeshReport, TorusHasGenusOne) {

@@ -14,6 +14,7 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <limits>
 #include <map>
 #include <set>
 
@@ -263,6 +264,19 @@ TEST_P(SegmentationOnPhantom, LoopsArePlanarDisjointAndAroundTheirOwnVessel) {
     const auto& tube_side = r.segments[size_t(f.tube_segment)].interfaces;
     EXPECT_TRUE(std::count(tube_side.begin(), tube_side.end(), int32_t(i)));
   }
+  // No two loops closer than a mean edge (the cut that would be is moved into its tube).
+  double h = 0;
+  for (auto e : c.mesh.edges()) h += c.mesh.calc_edge_length(e);
+  h /= double(c.mesh.n_edges());
+  for (size_t i = 0; i < r.interfaces.size(); ++i)
+    for (size_t j = i + 1; j < r.interfaces.size(); ++j) {
+      double nearest = std::numeric_limits<double>::infinity();
+      for (int32_t a : r.interfaces[i].loop)
+        for (int32_t b : r.interfaces[j].loop)
+          nearest = std::min(nearest, (r.mesh.point(OpenMesh::VertexHandle(a)) -
+                                       r.mesh.point(OpenMesh::VertexHandle(b))).norm());
+      EXPECT_GE(nearest, h * (1 - 1e-9)) << "interfaces " << i << " and " << j;
+    }
 }
 
 INSTANTIATE_TEST_SUITE_P(Presets, SegmentationOnPhantom,
