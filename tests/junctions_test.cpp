@@ -1433,6 +1433,7 @@ TEST(Recombine, LargePatchesKeepTheirInterfaceVerticesAndCrossNothing) {
       o.decimate_large = decimate;
       const auto r = junctions::recombine_junction(m, loops, o);
       ASSERT_EQ(r.failure, "") << name;
+      EXPECT_EQ(r.stats.collapses, decimate) << name;
       ASSERT_EQ(r.boundary.size(), loops.size()) << name;
       int64_t interface_edges = 0;
       for (size_t k = 0; k < loops.size(); ++k) {
@@ -1464,6 +1465,24 @@ TEST(Recombine, LargePatchesKeepTheirInterfaceVerticesAndCrossNothing) {
                   (long long)(r.stats.faces - r.stats.quads), rep.angle_deviation_mean,
                   r.stats.hausdorff / h);
     }
+  }
+}
+
+// A patch whose coarse attempts all fail (here: a Hausdorff bound none can meet) tries its
+// triangles coarsened by collapses at the same two lengths before its own triangles, unless
+// collapse_fallback is off; the last attempt keeps what it gets.
+TEST(Recombine, TriesCollapsesBeforeThePatchsOwnTriangles) {
+  const TriMesh& m = tree_patches().junctions[0];
+  const auto loops = junctions::boundary_loops(m);
+  for (const bool fallback : {true, false}) {
+    junctions::RecombineOptions o;
+    o.target_edge_length = mean_edge_length(m);
+    o.max_hausdorff = 1e-6;
+    o.collapse_fallback = fallback;
+    const auto r = junctions::recombine_junction(m, loops, o);
+    EXPECT_EQ(r.failure, "");
+    EXPECT_EQ(r.stats.attempts, fallback ? 5 : 3);
+    EXPECT_FALSE(r.stats.collapses) << "the last attempt is on the patch's own triangles";
   }
 }
 

@@ -65,6 +65,7 @@ struct JunctionStats {
   std::string mesher = "miq";         // "miq", or "recombined" (recombine.h, the quad fallback)
   int64_t irregular_vertices = 0;     // interior vertices of valence ≠ 4 (set by the recombiner;
                                       // MIQ's are its singularities)
+  bool collapses = false;             // recombined on its own triangles coarsened by collapses
 };
 
 struct JunctionMesh {

@@ -1343,19 +1343,36 @@ JunctionMesh recombine_junction(const TriMesh& patch,
   std::string failures;
   int attempt = 0;
   // Coarse triangles at `first`, then (where walls closer than a coarse edge made the coarse
-  // triangles cross or the split quads fold) at ¾ of it if that is still over kMinSecond·h,
-  // else the patch's own triangles as the coarse ones (0: no remeshing; they do not cross each
-  // other, and their quads come out h/2).
+  // triangles cross or the split quads fold) at ¾ of it if that is still over kMinSecond·h, then
+  // the patch's own triangles coarsened by collapses to the same two lengths (no remeshing, so no
+  // new triangle reaches across a gap; quads of about h, corners further off 90°), else the
+  // patch's own triangles as the coarse ones (0: they do not cross each other, and their quads
+  // come out h/2). On aorta.mha a 25k-triangle patch of touching vessels crossed itself at both
+  // coarse lengths; its collapses to 1.63 mm give 27,167 faces in all and a Hausdorff distance of
+  // 1.06 mm, against 58,921 faces and 1.18 mm on its own triangles.
   constexpr double kMinSecond = 1.2;
   const bool coarse = int64_t(patch.n_faces()) <= options.coarse_max_faces;
-  for (const double length : {first, 0.75 * first, 0.0}) {
+  struct Attempt {
+    double length;
+    bool collapses;  // coarsened by collapses (decimate), not remeshed
+  };
+  const Attempt attempts[] = {{first, !coarse},
+                              {0.75 * first, !coarse},
+                              {first, true},
+                              {0.75 * first, true},
+                              {0, !coarse}};
+  for (size_t k = 0; k < std::size(attempts); ++k) {
+    const auto [length, collapses] = attempts[k];
     if (length > 0 && length < first && length < kMinSecond * h) continue;
     if (length > 0 && !coarse && !options.decimate_large) continue;
+    if (!coarse && (k == 2 || k == 3)) continue;  // a large patch's collapses come first
+    if (coarse && collapses && !options.collapse_fallback) continue;
     ++attempt;
-    result = Recombiner(patch, loops, options, tree, length, !coarse).run();
+    result = Recombiner(patch, loops, options, tree, length, collapses).run();
     result.stats.attempts = attempt;
     result.stats.edge_length = (length > 0 ? length : h) / 2;
     result.stats.mesher = "recombined";
+    result.stats.collapses = collapses && length > 0;
     if (result.failure.empty()) break;
     spdlog::debug("junctions: recombination of a {}-face patch at coarse length {:.3g} mm: {}",
                   patch.n_faces(), length, result.failure);

@@ -56,13 +56,16 @@ struct RecombineOptions {
                                 // own vertices, no crossing made; quads of about h): ~2.7× fewer
                                 // quads and faster, but corners further off 90° (AVM's nidus:
                                 // 188k quads at 11.3° against 512k at 9.8°)
+  bool collapse_fallback = true;  // a patch whose coarse attempts fail is next recombined on its
+                                  // own triangles coarsened by collapses (quads of about h), before
+                                  // its own triangles themselves (quads of h/2)
 };
 
 // `loops` as for mesh_junction: the patch's boundary loops, each in the direction of its boundary
 // halfedges. Throws InvalidInput for invalid options or a patch mesh_junction would refuse.
 // The stats: faces, quads, vertices, boundary_vertices, irregular_vertices, inverted_faces,
 // min_scaled_jacobian, hausdorff, seconds, attempts, edge_length (the coarse length / 2),
-// mesher "recombined".
+// mesher "recombined", collapses (the kept attempt's coarse triangles came from collapses).
 JunctionMesh recombine_junction(const TriMesh& patch,
                                 const std::vector<std::vector<int32_t>>& loops,
                                 const RecombineOptions& options);

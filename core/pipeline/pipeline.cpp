@@ -57,6 +57,18 @@ struct InterfaceSamples {
 };
 
 // Everything the stages hand to each other within one run.
+// One patch for the junction mesher: junction and endpoint segments joined across the interfaces
+// between them (a cut between two junction segments — a chain too short or too branched for a
+// tube — bounds no tube, so the two are meshed as one), bounded by the interfaces to tubes.
+struct JunctionPatch {
+  std::vector<int32_t> segments;    // sorted; the first names the piece
+  std::vector<int32_t> interfaces;  // the boundary: interfaces to tube segments
+  TriMesh mesh;
+  std::vector<int32_t> to_result;   // per patch vertex, its segmented-mesh vertex
+  std::vector<std::vector<int32_t>> loops;  // per interface: patch vertices, boundary direction
+  std::vector<char> along;          // per interface: loops[i] runs along Interface::loop
+};
+
 struct State {
   State(const Input& i, const Params& p) : input(i), params(p) {}
   const Input& input;
@@ -81,6 +93,10 @@ struct State {
   std::vector<int32_t> interface_patch;  // per interface: the miq_patches entry meshed beside it
   struct MiqPatch {
     std::vector<int32_t> segments, interfaces;
+    // Kept when the patch's quads were recombined on its triangles coarsened by collapses: should
+    // they cross another piece, the patch is recombined again without collapses (quads of h/2 on
+    // its own triangles) before it goes back to its triangles.
+    std::shared_ptr<const JunctionPatch> collapsed;
   };
   std::vector<MiqPatch> miq_patches;     // stage 7's patches meshed by MIQ
   std::optional<mesh::Report> final_report;  // stage 9's check, reused for the run's report
@@ -330,18 +346,6 @@ void keep_triangles(State& s, const std::vector<int32_t>& segments, int64_t& fac
   }
 }
 
-// One patch for the junction mesher: junction and endpoint segments joined across the interfaces
-// between them (a cut between two junction segments — a chain too short or too branched for a
-// tube — bounds no tube, so the two are meshed as one), bounded by the interfaces to tubes.
-struct JunctionPatch {
-  std::vector<int32_t> segments;    // sorted; the first names the piece
-  std::vector<int32_t> interfaces;  // the boundary: interfaces to tube segments
-  TriMesh mesh;
-  std::vector<int32_t> to_result;   // per patch vertex, its segmented-mesh vertex
-  std::vector<std::vector<int32_t>> loops;  // per interface: patch vertices, boundary direction
-  std::vector<char> along;          // per interface: loops[i] runs along Interface::loop
-};
-
 std::vector<JunctionPatch> junction_patches(const segmentation::Result& seg) {
   const auto n = seg.segments.size();
   auto is_tube = [&](int32_t i) { return seg.segments[size_t(i)].kind == segmentation::Kind::kTube; };
@@ -389,6 +393,44 @@ std::vector<JunctionPatch> junction_patches(const segmentation::Result& seg) {
   return patches;
 }
 
+// The quad fallback's options as the parameters set them.
+junctions::RecombineOptions recombine_options(const State& s) {
+  junctions::RecombineOptions o;
+  o.target_edge_length = s.target_edge_length;
+  o.coarse_max_faces = s.params.recombine_coarse_max_faces;
+  o.decimate_large = s.params.recombine_decimate;
+  return o;
+}
+
+// The piece of junction mesh jm of patch `patch` (miq_patches entry patch_id): its boundary
+// vertices become its interfaces' samples, which the tubes beside it take.
+assembly::Piece junction_piece(State& s, const JunctionPatch& patch, int32_t patch_id,
+                               junctions::JunctionMesh& jm) {
+  const auto& seg = s.segmentation;
+  const int32_t base = int32_t(seg.mesh.n_vertices());
+  assembly::Piece piece;
+  piece.segment = patch.segments[0];
+  piece.kind = int32_t(patch.segments.size() == 1 ? seg.segments[size_t(patch.segments[0])].kind
+                                                  : segmentation::Kind::kJunction);
+  piece.shared.assign(jm.mesh.n_vertices(), -1);
+  for (size_t b = 0; b < patch.interfaces.size(); ++b) {
+    auto ids = jm.boundary[b];
+    if (!patch.along[b]) std::reverse(ids.begin(), ids.end());
+    auto& samples = s.interface_samples[size_t(patch.interfaces[b])];
+    samples = {};
+    s.interface_patch[size_t(patch.interfaces[b])] = patch_id;
+    for (int32_t v : ids) {
+      const auto& p = jm.mesh.point(OpenMesh::VertexHandle(v));
+      samples.points.emplace_back(p[0], p[1], p[2]);
+      samples.ids.push_back(base + int32_t(s.sample_points.size()));
+      piece.shared[size_t(v)] = samples.ids.back();
+      s.sample_points.push_back(samples.points.back());
+    }
+  }
+  piece.mesh = std::move(jm.mesh);
+  return piece;
+}
+
 // Stage 7. junction_mesher=miq: every junction patch by Mixed-Integer Quadrangulation
 // (core/junctions), in parallel; its boundary vertices become the samples of the tubes beside it.
 // A patch the mesher cannot quadrangulate validly (or one over junction_max_faces) is, under
@@ -419,10 +461,7 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
   const auto patches = junction_patches(seg);
   junctions::JunctionOptions options;
   options.target_edge_length = s.target_edge_length;
-  junctions::RecombineOptions recombine_options;
-  recombine_options.target_edge_length = s.target_edge_length;
-  recombine_options.coarse_max_faces = s.params.recombine_coarse_max_faces;
-  recombine_options.decimate_large = s.params.recombine_decimate;
+  const junctions::RecombineOptions recombine = recombine_options(s);
   std::vector<junctions::JunctionMesh> meshed(patches.size());
   std::vector<std::string> miq_failure(patches.size());  // why MIQ did not mesh it, if not
   std::mutex progress_mutex;
@@ -474,7 +513,7 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
         } else if (s.params.junction_fallback == JunctionFallback::kQuads) {
           try {
             meshed[i] = junctions::recombine_junction(patches[i].mesh, patches[i].loops,
-                                                      recombine_options);
+                                                      recombine);
             if (!meshed[i].failure.empty())
               meshed[i].failure = miq_failure[i] + "; recombined quads: " + meshed[i].failure;
           } catch (const Error& e) {
@@ -498,7 +537,6 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
   }
   ctx.cancel.throw_if_cancelled("junctions");
 
-  const int32_t base = int32_t(seg.mesh.n_vertices());
   int64_t quads = 0, singularities = 0, merged = 0;
   double seconds = 0, hausdorff = 0;
   nlohmann::json kept = nlohmann::json::array(), recombined = nlohmann::json::array();
@@ -533,31 +571,14 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
       irregular += jm.stats.irregular_vertices;
     }
     const auto patch_id = int32_t(s.miq_patches.size());
-    s.miq_patches.push_back({patch.segments, patch.interfaces});
-    assembly::Piece piece;
-    piece.segment = patch.segments[0];
-    piece.kind = int32_t(patch.segments.size() == 1 ? seg.segments[size_t(patch.segments[0])].kind
-                                                    : segmentation::Kind::kJunction);
-    piece.shared.assign(jm.mesh.n_vertices(), -1);
-    for (size_t b = 0; b < patch.interfaces.size(); ++b) {
-      auto ids = jm.boundary[b];
-      if (!patch.along[b]) std::reverse(ids.begin(), ids.end());
-      auto& samples = s.interface_samples[size_t(patch.interfaces[b])];
-      s.interface_patch[size_t(patch.interfaces[b])] = patch_id;
-      for (int32_t v : ids) {
-        const auto& p = jm.mesh.point(OpenMesh::VertexHandle(v));
-        samples.points.emplace_back(p[0], p[1], p[2]);
-        samples.ids.push_back(base + int32_t(s.sample_points.size()));
-        piece.shared[size_t(v)] = samples.ids.back();
-        s.sample_points.push_back(samples.points.back());
-      }
-    }
+    s.miq_patches.push_back({patch.segments, patch.interfaces,
+                             jm.stats.collapses ? std::make_shared<JunctionPatch>(patch) : nullptr});
     faces += int64_t(jm.mesh.n_faces());
     quads += jm.stats.quads;
     singularities += jm.stats.singularities;
     seconds += jm.stats.seconds;
     hausdorff = std::max(hausdorff, jm.stats.hausdorff);
-    piece.mesh = std::move(jm.mesh);
+    assembly::Piece piece = junction_piece(s, patch, patch_id, jm);
     s.pieces.push_back(std::move(piece));
   }
   // The slowest patches, for the budget (all junctions of a case in seconds, not minutes).
@@ -1068,6 +1089,7 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
   constexpr int kCrossingRounds = 8;
   nlohmann::json demoted = nlohmann::json::array();
   nlohmann::json demoted_for_crossings = nlohmann::json::array();
+  nlohmann::json recombined_again = nlohmann::json::array();
   std::set<int32_t> isotropic_tubes, crossing_tubes;
   TubeCache cache;
   CrossingMemo memo;
@@ -1113,6 +1135,7 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
                      "counts any crossing left", kCrossingRounds);
       stats["junctions_kept_as_triangles_for_tubes"] = demoted;
       stats["junctions_kept_as_triangles_for_crossings"] = demoted_for_crossings;
+      stats["junctions_recombined_on_their_triangles_for_crossings"] = recombined_again;
       stats["tubes_kept_as_triangles_for_crossings"] = crossing_tubes.size();
       stats["crossing_pairs_between_pieces"] = crossing_pairs_found;
       stats["crossing_check_rounds"] = rounds;
@@ -1124,17 +1147,34 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
     std::sort(demote.begin(), demote.end());
     demote.erase(std::unique(demote.begin(), demote.end()), demote.end());
     for (int32_t p : demote) {
-      const auto& patch = s.miq_patches[size_t(p)];
+      auto& patch = s.miq_patches[size_t(p)];
       std::erase_if(s.pieces, [&](const assembly::Piece& piece) {
         return piece.segment == patch.segments[0] &&
                piece.kind != int32_t(segmentation::Kind::kTube);
       });
-      int64_t faces = 0;
-      keep_triangles(s, patch.segments, faces);
       for (int32_t k : patch.interfaces) {
         s.interface_samples[size_t(k)] = {};
         s.interface_patch[size_t(k)] = -1;
       }
+      if (const auto collapsed = std::move(patch.collapsed)) {
+        // Quads on collapsed triangles first go back to quads on the patch's own triangles.
+        junctions::RecombineOptions o = recombine_options(s);
+        o.collapse_fallback = false;
+        o.decimate_large = false;
+        junctions::JunctionMesh jm;
+        try {
+          jm = junctions::recombine_junction(collapsed->mesh, collapsed->loops, o);
+        } catch (const Error& e) {
+          jm.failure = e.message();
+        }
+        if (jm.failure.empty()) {
+          s.pieces.push_back(junction_piece(s, *collapsed, p, jm));
+          recombined_again.push_back(patch.segments);
+          continue;
+        }
+      }
+      int64_t faces = 0;
+      keep_triangles(s, patch.segments, faces);
       (crossing_demotion ? demoted_for_crossings : demoted).push_back(patch.segments);
     }
   }
