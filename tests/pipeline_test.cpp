@@ -266,6 +266,20 @@ TEST(PipelineTest, TubesFartherThanTubeMaxDeviationGetCloserRings) {
   expect_valid_final_mesh(b.report["result"]);
 }
 
+// By default the tubes' bound follows the junctions: on the tree phantom no tube mesh ends farther
+// from its triangles than the farthest junction mesh from its own (or a quarter edge), where one
+// tube at rings 3h apart was half as far again and set the mesh's Hausdorff distance alone.
+TEST(PipelineTest, TubesAreNoFartherFromTheirTrianglesThanTheJunctionsByDefault) {
+  const auto r = pipeline::run(phantom_input(), pipeline::Params{});
+  ASSERT_TRUE(r.mesh);
+  const auto& junctions = r.stages[6].stats;
+  const auto& tubes = r.stages[7].stats;
+  const double h = tubes["target_edge_length"];
+  const double bound = std::max(junctions["hausdorff"].get<double>(), 0.25 * h);
+  EXPECT_LE(tubes["deviation_max"].get<double>(), bound);
+  EXPECT_GE(tubes["remeshed_for_deviation"].get<int>(), 1) << "a tube the bound catches";
+}
+
 // Issue 7's whole-pipeline check on every small preset: the MIQ mesh is closed, genus 0, without
 // inverted faces, at least 95 % quads with angles within 10° of 90° on average, and irregular
 // tube vertices only at transitions.

@@ -139,7 +139,8 @@ const std::map<std::string, Spec>& specs() {
         }}},
       {"tube_max_deviation",
        {"1, [0, 100] × target_edge_length: a tube mesh farther than this from the tube's "
-        "triangles (rings s·h apart cut across a bend or bulge) is meshed again at anisotropy "
+        "triangles (rings s·h apart cut across a bend or bulge), or than the farthest junction "
+        "mesh from its own if that is closer (not below 0.25), is meshed again at anisotropy "
         "s/2, then 1, keeping the first within it (else the closest); 0: never",
         [](Params& p, const std::string& k, const std::string& v) {
           p.tube_max_deviation = parse_double(k, v, 0, 100);

@@ -45,8 +45,9 @@ struct Params {
                                                // collapses (fewer quads, corners further off)
   double anisotropy = 3.0;                 // tube anisotropy s, 1..10
   double tube_max_deviation = 1.0;         // × target edge length: a tube farther than this from
-                                           // its triangles is meshed again with closer rings
-                                           // (s/2, then 1); 0 = never
+                                           // its triangles (or than every junction mesh from its
+                                           // own, if closer; not below 0.25) is meshed again with
+                                           // closer rings (s/2, then 1); 0 = never
   bool rotation_optimisation = true;       // tube ring rotation (paper §2.3)
   int threads = 0;                         // 0 = all hardware threads, else 1..256
   std::optional<double> window_low;        // explicit intensity window (raw units); both or neither

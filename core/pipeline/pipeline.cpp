@@ -99,6 +99,7 @@ struct State {
     std::shared_ptr<const JunctionPatch> collapsed;
   };
   std::vector<MiqPatch> miq_patches;     // stage 7's patches meshed by MIQ
+  double junction_hausdorff = 0;  // mm: the farthest junction mesh from its triangles (stage 7)
   std::optional<mesh::Report> final_report;  // stage 9's check, reused for the run's report
   nlohmann::json input_json;
 };
@@ -597,6 +598,7 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
                        {"parametrisation_seconds",
                         meshed[order[i]].stats.parametrisation_seconds}});
   }
+  s.junction_hausdorff = hausdorff;
   artifact.mesh = pieces_soup(s.pieces, false);
   return {{"mesher", "miq"},
           {"slowest", slowest},
@@ -791,7 +793,14 @@ nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<i
   int64_t isotropic = 0, isotropic_for_crossings = 0;
   tubes::Options isotropic_options = o;  // rings e_target apart
   isotropic_options.anisotropy = 1;
-  const double max_deviation = s.params.tube_max_deviation * o.target_edge_length;
+  // The bound is tighter where every junction mesh is closer to its triangles than that: a tube
+  // farther than all of them would set the mesh's Hausdorff distance alone (the tree phantom's
+  // tube 13 at 0.21 mm, its junctions within 0.14 mm). Not below a quarter of an edge.
+  constexpr double kMinDeviationBound = 0.25;  // × target edge length
+  double max_deviation = s.params.tube_max_deviation * o.target_edge_length;
+  if (max_deviation > 0 && s.junction_hausdorff > 0)
+    max_deviation = std::min(max_deviation, std::max(s.junction_hausdorff,
+                                                     kMinDeviationBound * o.target_edge_length));
   int64_t closer_rings = 0;  // tubes meshed again for their deviation
   double deviation = 0;      // the largest over the tube meshes handed on
   for (size_t t = 0; t < meshed.size(); ++t) {
