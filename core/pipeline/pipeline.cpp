@@ -1055,21 +1055,22 @@ Crossings crossing_pieces(const State& s, CrossingMemo& memo) {
   } else {
     found = mesh::self_intersecting_pairs(soup);
   }
+  // Where the first crossings are, for the debug log.
+  if (spdlog::should_log(spdlog::level::debug)) {
+    for (size_t i = 0; i < std::min<size_t>(found.size(), 6); ++i) {
+      const auto [fa, fb] = found[i];
+      const auto& pa = soup.points[size_t(soup.faces[size_t(fa)][0])];
+      const auto& qa = s.pieces[size_t(piece_of[size_t(fa)])];
+      const auto& qb = s.pieces[size_t(piece_of[size_t(fb)])];
+      spdlog::debug("tubes: crossing at ({:.2f}, {:.2f}, {:.2f}) mm: {} segment {} ({}) and {} "
+                    "segment {} ({})", pa.x(), pa.y(), pa.z(), qa.kind, qa.segment,
+                    remeshed[size_t(piece_of[size_t(fa)])] ? "re-meshed" : "triangles",
+                    qb.kind, qb.segment,
+                    remeshed[size_t(piece_of[size_t(fb)])] ? "re-meshed" : "triangles");
+    }
+  }
   for (const auto& [a, b] : found) {
     const auto ka = size_t(piece_of[size_t(a)]), kb = size_t(piece_of[size_t(b)]);
-    if (spdlog::should_log(spdlog::level::debug) && &a == &found.front().first) {
-      for (size_t i = 0; i < std::min<size_t>(found.size(), 6); ++i) {
-        const auto [fa, fb] = found[i];
-        const auto& pa = soup.points[size_t(soup.faces[size_t(fa)][0])];
-        const auto& qa = s.pieces[size_t(piece_of[size_t(fa)])];
-        const auto& qb = s.pieces[size_t(piece_of[size_t(fb)])];
-        spdlog::debug("tubes: crossing at ({:.2f}, {:.2f}, {:.2f}) mm: {} segment {} ({}) and {} "
-                      "segment {} ({})", pa.x(), pa.y(), pa.z(), qa.kind, qa.segment,
-                      remeshed[size_t(piece_of[size_t(fa)])] ? "re-meshed" : "triangles",
-                      qb.kind, qb.segment,
-                      remeshed[size_t(piece_of[size_t(fb)])] ? "re-meshed" : "triangles");
-      }
-    }
     pairs.emplace_back(key[ka], key[kb]);
     note(ka, kb);
   }

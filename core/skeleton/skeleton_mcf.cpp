@@ -163,36 +163,22 @@ double since(Clock::time_point start) {
   return std::chrono::duration<double>(Clock::now() - start).count();
 }
 
-SurfaceMesh to_surface_mesh(const TriMesh& mesh) {
-  SurfaceMesh sm;
-  sm.reserve(SurfaceMesh::size_type(mesh.n_vertices()), SurfaceMesh::size_type(mesh.n_edges()),
-             SurfaceMesh::size_type(mesh.n_faces()));
-  for (auto v : mesh.vertices()) {
-    const auto& p = mesh.point(v);
-    sm.add_vertex(Point(p[0], p[1], p[2]));
-  }
-  for (auto f : mesh.faces()) {
-    std::vector<SurfaceMesh::Vertex_index> corners;
-    for (auto v : mesh.fv_range(f)) corners.emplace_back(SurfaceMesh::size_type(v.idx()));
-    if (corners.size() != 3) throw InvalidInput(kStage, "mesh has a non-triangle face");
-    if (sm.add_face(corners) == SurfaceMesh::null_face())
-      throw InvalidInput(kStage, "mesh is not a 2-manifold (a face could not be added)");
-  }
-  return sm;
-}
-
+// The stage's input as a CGAL mesh (and the coarse copy, built from the same soup); InvalidInput
+// names what is not a triangle 2-manifold.
 SurfaceMesh to_surface_mesh(const PolygonSoup& soup) {
   SurfaceMesh sm;
   sm.reserve(SurfaceMesh::size_type(soup.points.size()),
              SurfaceMesh::size_type(3 * soup.faces.size() / 2),
              SurfaceMesh::size_type(soup.faces.size()));
   for (const auto& p : soup.points) sm.add_vertex(Point(p.x(), p.y(), p.z()));
-  for (const auto& f : soup.faces)
+  for (const auto& f : soup.faces) {
+    if (f.size() != 3) throw InvalidInput(kStage, "mesh has a non-triangle face");
     if (sm.add_face(SurfaceMesh::Vertex_index(SurfaceMesh::size_type(f[0])),
                     SurfaceMesh::Vertex_index(SurfaceMesh::size_type(f[1])),
                     SurfaceMesh::Vertex_index(SurfaceMesh::size_type(f[2]))) ==
         SurfaceMesh::null_face())
-      throw InternalError(kStage, "coarse copy is not a 2-manifold");
+      throw InvalidInput(kStage, "mesh is not a 2-manifold (a face could not be added)");
+  }
   return sm;
 }
 
@@ -200,9 +186,9 @@ SurfaceMesh to_surface_mesh(const PolygonSoup& soup) {
 // updated after each collapse), until `target_vertices` are left: mesh::collapse_to_vertex_count,
 // CGAL's Surface_mesh_simplification with Edge_length_cost and Midpoint_placement on flat arrays
 // (link condition, no star face flips or degenerates), ~4× faster (AVM: 114k collapses).
-PolygonSoup coarsened(const TriMesh& mesh, int64_t target_vertices) {
+PolygonSoup coarsened(const PolygonSoup& soup, int64_t target_vertices) {
   mesh::ClosedMeshDefects defects;
-  mesh::ClosedMesh m = mesh::build_closed_mesh(mesh::to_soup(mesh), defects);
+  mesh::ClosedMesh m = mesh::build_closed_mesh(soup, defects);
   if (defects.boundary_or_non_manifold_edges > 0 || defects.non_manifold_vertices > 0)
     throw InvalidInput(kStage, "mesh is not a closed 2-manifold");
   mesh::collapse_to_vertex_count(m, target_vertices);
@@ -258,7 +244,8 @@ RawSkeleton contract(const TriMesh& mesh, const Options& o, const StageContext& 
   // process-wide default random generator, whose state depends on whatever CGAL ran before in
   // this process (another job, a test); a fixed seed makes the skeleton a function of its input.
   CGAL::get_default_random() = CGAL::Random(0);
-  const SurfaceMesh full = to_surface_mesh(mesh);
+  const PolygonSoup soup = mesh::to_soup(mesh);
+  const SurfaceMesh full = to_surface_mesh(soup);
   if (!CGAL::is_closed(full)) throw InvalidInput(kStage, "mesh is not closed");
 
   // 1. Coarse copy (see skeleton.h): shortest-edge-first collapses to the midpoint on flat
@@ -277,7 +264,7 @@ RawSkeleton contract(const TriMesh& mesh, const Options& o, const StageContext& 
   if (coarsen) {
     const double area = PMP::area(full);
     coarse_edge = std::sqrt(2 * area / (std::sqrt(3.0) * double(coarse_target)));
-    coarse = to_surface_mesh(coarsened(mesh, coarse_target));
+    coarse = to_surface_mesh(coarsened(soup, coarse_target));
     spdlog::debug("skeleton: coarse copy: {} collapses to {} vertices, {:.2f} s",
                   full.number_of_vertices() - coarse.number_of_vertices(),
                   coarse.number_of_vertices(), since(t));
