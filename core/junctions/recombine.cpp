@@ -1352,21 +1352,16 @@ JunctionMesh recombine_junction(const TriMesh& patch,
   // 1.06 mm, against 58,921 faces and 1.18 mm on its own triangles.
   constexpr double kMinSecond = 1.2;
   const bool coarse = int64_t(patch.n_faces()) <= options.coarse_max_faces;
-  struct Attempt {
-    double length;
-    bool collapses;  // coarsened by collapses (decimate), not remeshed
-  };
-  const Attempt attempts[] = {{first, !coarse},
-                              {0.75 * first, !coarse},
-                              {first, true},
-                              {0.75 * first, true},
-                              {0, !coarse}};
-  for (size_t k = 0; k < std::size(attempts); ++k) {
-    const auto [length, collapses] = attempts[k];
+  // Each attempt: the coarse length (0: the patch's own triangles) and whether it runs on the
+  // patch's own triangles with an exact split (Recombiner's `large`; with a length, coarsened by
+  // collapses), not on CGAL's remeshing.
+  std::vector<std::pair<double, bool>> attempts;
+  const bool collapse_first = coarse ? options.collapse_fallback : options.decimate_large;
+  if (coarse) attempts.insert(attempts.end(), {{first, false}, {0.75 * first, false}});
+  if (collapse_first) attempts.insert(attempts.end(), {{first, true}, {0.75 * first, true}});
+  attempts.emplace_back(0.0, !coarse);
+  for (const auto& [length, collapses] : attempts) {
     if (length > 0 && length < first && length < kMinSecond * h) continue;
-    if (length > 0 && !coarse && !options.decimate_large) continue;
-    if (!coarse && (k == 2 || k == 3)) continue;  // a large patch's collapses come first
-    if (coarse && collapses && !options.collapse_fallback) continue;
     ++attempt;
     result = Recombiner(patch, loops, options, tree, length, collapses).run();
     result.stats.attempts = attempt;
