@@ -1178,6 +1178,44 @@ class Recombiner {
     return worst;
   }
 
+  // Whether every face of v has min_jacobian >= floor (> 0), decided without square roots or
+  // divisions for the quads: corner k passes when c·n >= floor·|e_k||e_k−1| for the coarse normal
+  // n and c·u >= floor·|e_k||e_k−1||u| for the quad's unnormalised own normal u, both compared
+  // squared. The smoothing asks this for every move (most pass); only a move that fails here
+  // computes the Jacobians themselves. (The two differ only where a corner lies within rounding
+  // of the floor.)
+  bool corners_at_least_around(PolyMesh::VertexHandle v, double floor) const {
+    const double floor2 = floor * floor;
+    for (const int32_t f : faces_of(v)) {
+      if (!is_quad(f)) {
+        if (!(triangle_jacobian(f) >= floor)) return false;
+        continue;
+      }
+      std::array<Vector3d, 4> p;
+      for (size_t k = 0; k < 4; ++k) p[k] = position(corners_[size_t(f)][k]);
+      const Vector3d& n = fine_face_normal_[size_t(f)];
+      const Vector3d u = (p[2] - p[0]).cross(p[3] - p[1]);
+      const double u2 = u.squaredNorm();
+      if (!(u2 > 0)) return false;
+      std::array<Vector3d, 4> e;
+      std::array<double, 4> length2;
+      for (size_t k = 0; k < 4; ++k) {
+        e[k] = p[(k + 1) % 4] - p[k];
+        length2[k] = e[k].squaredNorm();
+      }
+      for (size_t i = 0; i < 4; ++i) {
+        const size_t before = (i + 3) % 4;
+        const double len2 = length2[i] * length2[before];
+        if (!(len2 > 0)) return false;
+        const Vector3d c = e[before].cross(e[i]);
+        const double cn = c.dot(n), cu = c.dot(u);
+        if (!(cn >= 0 && cu >= 0 && cn * cn >= floor2 * len2 && cu * cu >= floor2 * len2 * u2))
+          return false;
+      }
+    }
+    return true;
+  }
+
   // A triangle's (one per interface edge on the patch's own triangles): its corners' sines
   // against the coarse normal, scaled so an equilateral triangle scores 1 (as the scaled
   // Jacobian of triangles is usually normalised).
@@ -1200,6 +1238,7 @@ class Recombiner {
     auto& m = out_.mesh;
     const auto from = m.point(v);
     m.set_point(v, {to.x(), to.y(), to.z()});
+    if (corners_at_least_around(v, floor)) return;  // most moves: no square root needed
     const double after = min_jacobian_around(v);
     if (after >= floor) return;
     m.set_point(v, from);
