@@ -53,6 +53,13 @@ double box_distance(const Node& n, const Eigen::Vector3d& q) {
   return (n.lo - q).cwiseMax(q - n.hi).cwiseMax(0.0).squaredNorm();
 }
 
+// Squared distance from q to the bounding box of triangle t: a lower bound of its distance.
+double triangle_box_distance(const std::array<Eigen::Vector3d, 3>& t, const Eigen::Vector3d& q) {
+  const Eigen::Vector3d lo = t[0].cwiseMin(t[1]).cwiseMin(t[2]);
+  const Eigen::Vector3d hi = t[0].cwiseMax(t[1]).cwiseMax(t[2]);
+  return (lo - q).cwiseMax(q - hi).cwiseMax(0.0).squaredNorm();
+}
+
 }  // namespace
 
 TriangleTree::TriangleTree(const PolygonSoup& soup) {
@@ -108,7 +115,11 @@ void TriangleTree::descend(const Eigen::Vector3d& q, const double& best, Leaf&& 
     if (d >= best) continue;
     const Node& node = nodes_[size_t(index)];
     if (node.count > 0) {
-      for (int32_t i = node.first; i < node.first + node.count; ++i) leaf(i);
+      // A triangle whose own box lies beyond `best` cannot lower it: skipped before the exact
+      // closest point (most of a leaf's, once a good bound is known). The margin keeps every
+      // triangle whose computed distance could round below `best`, so the outcome is the same.
+      for (int32_t i = node.first; i < node.first + node.count; ++i)
+        if (!(triangle_box_distance(triangles_[size_t(i)], q) > best * (1 + 1e-9))) leaf(i);
       continue;
     }
     const int32_t l = index + 1, r = node.first;  // left child follows its parent
