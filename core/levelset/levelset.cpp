@@ -239,8 +239,10 @@ class Marcher {
     state_ = filled_vector<uint8_t>(count, kFree);
     eta_ = filled_vector<float>(count, kInf);
     // The conquest order and the reached voxels grow to hundreds of thousands of entries: room
-    // for them up front, on huge pages (growing by doubling copies them and faults in each new
-    // buffer page by page — a third of the march on AVM). Only what is used gets mapped.
+    // for them up front, on huge pages (growing by doubling copies them and, on fresh memory,
+    // faults in each new buffer page by page: a third of the march on AVM with the default
+    // allocator; with the binaries' allocator tuning, util/allocator.h, no difference measured).
+    // Only what is used gets mapped.
     const size_t room = std::min(count, size_t{1} << 27);
     reserve_in_huge_pages(sequence_, room);
     reserve_in_huge_pages(touched_, room);
