@@ -238,14 +238,6 @@ class Marcher {
     const size_t count = static_cast<size_t>(v_.voxel_count());
     state_ = filled_vector<uint8_t>(count, kFree);
     eta_ = filled_vector<float>(count, kInf);
-    // The conquest order and the reached voxels grow to hundreds of thousands of entries: room
-    // for them up front, on huge pages (growing by doubling copies them and, on fresh memory,
-    // faults in each new buffer page by page: a third of the march on AVM with the default
-    // allocator; with the binaries' allocator tuning, util/allocator.h, no difference measured).
-    // Only what is used gets mapped.
-    const size_t room = std::min(count, size_t{1} << 27);
-    reserve_in_huge_pages(sequence_, room);
-    reserve_in_huge_pages(touched_, room);
     for (const auto& s : seeds) {
       const int64_t idx = v_.index(s.x(), s.y(), s.z());
       if (state_[idx] != kFree) continue;
