@@ -1,7 +1,8 @@
 #pragma once
 // Closest-point and ray queries on a triangle surface: a bounding-volume hierarchy (median split
 // along the longest axis of the centroids, leaves of up to 4 triangles), searched nearest child
-// first. Plain double arithmetic: a distance, not a predicate, so no exact kernel is needed;
+// first; in a leaf, a triangle whose own box is beyond the bound is skipped before its closest
+// point is computed. Plain double arithmetic: a distance, not a predicate, so no exact kernel is needed;
 // ~10× cheaper per query than CGAL's AABB tree with Epick here. Used by conditioning (projection,
 // clearances, distances) and by the mesh report's distances.
 //
