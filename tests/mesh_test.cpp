@@ -455,6 +455,21 @@ TEST(TriangleTree, ClosestPointsAndRaysAgreeWithBruteForce) {
                                                    sphere.points[size_t(f[2])]) - q).norm());
     EXPECT_NEAR(tree.distance(q), brute, 1e-12) << "query " << i;
   }
+  // Points close to the surface, each search started from the previous one's nearest triangle
+  // (as the distance sampling does): the same squared distance as the brute-force minimum of the
+  // same per-triangle computation, exactly — the boxes that prune leaves and triangles never drop
+  // the nearest one.
+  int32_t hint = -1;
+  for (int i = 0; i < 400; ++i) {
+    const Eigen::Vector3d q =
+        Eigen::Vector3d(u(rng), u(rng), u(rng)).normalized() * (2.0 + 0.01 * u(rng));
+    double brute = std::numeric_limits<double>::infinity();
+    for (const auto& f : sphere.faces)
+      brute = std::min(brute, (closest_on_triangle(q, sphere.points[size_t(f[0])],
+                                                   sphere.points[size_t(f[1])],
+                                                   sphere.points[size_t(f[2])]) - q).squaredNorm());
+    EXPECT_EQ(tree.squared_distance(q, hint), brute) << "query " << i;
+  }
   // Facing +x: only the x ≥ 0 half answers, so a point just inside the −x wall is far from it.
   const Eigen::Vector3d x(1, 0, 0), q(-1.9, 0, 0);
   EXPECT_GE(tree.closest_point(q, &x).x(), 0);
