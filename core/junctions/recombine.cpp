@@ -1309,14 +1309,14 @@ class Recombiner {
   }
 
   static constexpr double kMinJacobian = 0.2;      // a move may not bring a corner below this
-  static constexpr int kProjectEvery = 4;
+  static constexpr int kProjectEvery = 4;          // smoothing steps per projection onto the patch
   static constexpr double kOverRelaxation = 1.8;  // the smoothing step on a large patch
   static constexpr int kUntangleRounds = 10;
   static constexpr int kCrossingRounds = 10;
   static constexpr double kMaxCoarseCrossings = 0.01;
   static constexpr double kMinRepairJacobian = 0.05;  // the repair floor on the own triangles
   static constexpr double kCrossingStep = 0.05;
-  static constexpr int kAugmentDepth = 8;          // pairs an alternating path may shift          // smoothing steps per projection onto the patch
+  static constexpr int kAugmentDepth = 8;          // pairs an alternating path may shift
   static constexpr double kMaxFold = 60 * std::numbers::pi / 180;
   static constexpr double kShortest = 0.8, kLongest = 4.0 / 3;  // × length_ (decimate)
   static constexpr double kMaxTurn = 30 * std::numbers::pi / 180;  // a collapse's (decimate)
