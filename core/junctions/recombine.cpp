@@ -1150,29 +1150,43 @@ class Recombiner {
 
   bool is_quad(int32_t f) const { return corners_[size_t(f)][3] >= 0; }
 
+  // Quad f's corner data: edge k runs from corner k to k + 1, corner k's two edges are k and
+  // k − 1 (reversed), and its cross product is e_{k−1} × e_k (next × prev); `own` is the quad's
+  // unnormalised own (Newell) normal.
+  struct QuadCorners {
+    std::array<Vector3d, 4> cross;
+    std::array<double, 4> length2;  // |e_k|²
+    Vector3d own;
+  };
+  QuadCorners quad_corners(int32_t f) const {
+    std::array<Vector3d, 4> p, e;
+    for (size_t k = 0; k < 4; ++k) p[k] = position(corners_[size_t(f)][k]);
+    QuadCorners q;
+    q.own = (p[2] - p[0]).cross(p[3] - p[1]);
+    for (size_t k = 0; k < 4; ++k) {
+      e[k] = p[(k + 1) % 4] - p[k];
+      q.length2[k] = e[k].squaredNorm();
+    }
+    for (size_t k = 0; k < 4; ++k) q.cross[k] = e[(k + 3) % 4].cross(e[k]);
+    return q;
+  }
+
   double min_jacobian(int32_t f) const {
     if (!is_quad(f)) return triangle_jacobian(f);
-    std::array<Vector3d, 4> p;
-    for (size_t k = 0; k < 4; ++k) p[k] = position(corners_[size_t(f)][k]);
+    const QuadCorners q = quad_corners(f);
     // Against the normal of the coarse quad or triangle the face was split from: a fine quad
     // folds if it turns over against its own coarse element (the coarse mesh's own creases,
     // sharp where CGAL's coarse triangles span a thin vessel, are not folds of the split).
     // And against the quad's own (Newell) normal, as the final mesh report tests it: a concave
     // corner.
     const Vector3d& n = fine_face_normal_[size_t(f)];
-    const Vector3d own = (p[2] - p[0]).cross(p[3] - p[1]).normalized();
-    // Edge k runs from corner k to k + 1; corner k's two edges are k and k − 1 (reversed).
-    std::array<Vector3d, 4> e;
+    const Vector3d own = q.own.normalized();
     std::array<double, 4> length;
-    for (size_t k = 0; k < 4; ++k) {
-      e[k] = p[(k + 1) % 4] - p[k];
-      length[k] = e[k].norm();
-    }
+    for (size_t k = 0; k < 4; ++k) length[k] = std::sqrt(q.length2[k]);
     double worst = 1;
     for (size_t i = 0; i < 4; ++i) {
-      const size_t before = (i + 3) % 4;
-      const double len = length[i] * length[before];
-      const Vector3d c = e[before].cross(e[i]);  // next × prev = e_i × (−e_{i−1})
+      const double len = length[i] * length[(i + 3) % 4];
+      const Vector3d& c = q.cross[i];
       worst = std::min(worst, len > 0 ? std::min(c.dot(n), c.dot(own)) / len : -1.0);
     }
     return worst;
@@ -1191,24 +1205,14 @@ class Recombiner {
         if (!(triangle_jacobian(f) >= floor)) return false;
         continue;
       }
-      std::array<Vector3d, 4> p;
-      for (size_t k = 0; k < 4; ++k) p[k] = position(corners_[size_t(f)][k]);
+      const QuadCorners q = quad_corners(f);
       const Vector3d& n = fine_face_normal_[size_t(f)];
-      const Vector3d u = (p[2] - p[0]).cross(p[3] - p[1]);
-      const double u2 = u.squaredNorm();
+      const double u2 = q.own.squaredNorm();
       if (!(u2 > 0)) return false;
-      std::array<Vector3d, 4> e;
-      std::array<double, 4> length2;
-      for (size_t k = 0; k < 4; ++k) {
-        e[k] = p[(k + 1) % 4] - p[k];
-        length2[k] = e[k].squaredNorm();
-      }
       for (size_t i = 0; i < 4; ++i) {
-        const size_t before = (i + 3) % 4;
-        const double len2 = length2[i] * length2[before];
+        const double len2 = q.length2[i] * q.length2[(i + 3) % 4];
         if (!(len2 > 0)) return false;
-        const Vector3d c = e[before].cross(e[i]);
-        const double cn = c.dot(n), cu = c.dot(u);
+        const double cn = q.cross[i].dot(n), cu = q.cross[i].dot(q.own);
         if (!(cn >= 0 && cu >= 0 && cn * cn >= floor2 * len2 && cu * cu >= floor2 * len2 * u2))
           return false;
       }
