@@ -13,9 +13,11 @@ end and downloads the mesh.
 answered (exit 0 when the server refused it, 1 when it accepted it).
 """
 import argparse
+import atexit
 import hashlib
 import math
 import os
+import shutil
 import struct
 import sys
 import tempfile
@@ -29,6 +31,7 @@ PROTO_ROOT = os.path.join(HERE, "..", "proto")
 
 def load_api():
     out = tempfile.mkdtemp(prefix="angiomesh-py-")
+    atexit.register(shutil.rmtree, out, ignore_errors=True)
     args = ["protoc", "-I" + PROTO_ROOT, "--python_out=" + out, "--grpc_python_out=" + out,
             os.path.join(PROTO_ROOT, "angiomesh", "v1", "meshing.proto")]
     if protoc.main(args) != 0:
