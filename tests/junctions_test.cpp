@@ -1486,6 +1486,82 @@ TEST(Recombine, TriesCollapsesBeforeThePatchsOwnTriangles) {
   }
 }
 
+// rest_near (stage 8's remedy for quads that cross another piece): on the patch's own triangles
+// the vertices near the given points stay where the split put them (a patch vertex, the midpoint
+// of a patch edge, the centroid of a patch triangle: on the triangles), the others are smoothed
+// as without rest_near.
+TEST(Recombine, LeavesTheVerticesNearTheGivenPointsWhereTheSplitPutThem) {
+  const TriMesh& m = tree_patches().junctions[0];
+  const auto loops = junctions::boundary_loops(m);
+  junctions::RecombineOptions o;
+  o.target_edge_length = mean_edge_length(m);
+  o.coarse_max_faces = 0;  // on the patch's own triangles
+  auto near_options = o;
+  // The patch vertex farthest from its boundary.
+  Eigen::Vector3d centre = Eigen::Vector3d::Zero();
+  double clearance = -1;
+  for (auto v : m.vertices()) {
+    double d = std::numeric_limits<double>::infinity();
+    for (const auto& loop : loops)
+      for (const int32_t b : loop)
+        d = std::min(d, (m.point(v) - m.point(TriMesh::VertexHandle(b))).norm());
+    if (d > clearance) {
+      clearance = d;
+      centre = to_eigen_point(m.point(v));
+    }
+  }
+  near_options.rest_near = {centre};
+  near_options.rest_radius = 3 * o.target_edge_length;
+  const auto smoothed = junctions::recombine_junction(m, loops, o);
+  const auto near = junctions::recombine_junction(m, loops, near_options);
+  ASSERT_EQ(smoothed.failure, "");
+  ASSERT_EQ(near.failure, "");
+  const auto a = mesh::to_soup(smoothed.mesh), c = mesh::to_soup(near.mesh);
+  ASSERT_EQ(a.faces, c.faces) << "the same split";
+  // Where the split puts points: patch vertices, edge midpoints, triangle centroids.
+  std::vector<Eigen::Vector3d> split_points;
+  for (auto v : m.vertices()) split_points.push_back(to_eigen_point(m.point(v)));
+  for (auto e : m.edges()) {
+    const auto he = m.halfedge_handle(e, 0);
+    split_points.push_back(0.5 * (to_eigen_point(m.point(m.from_vertex_handle(he))) +
+                                  to_eigen_point(m.point(m.to_vertex_handle(he)))));
+  }
+  for (auto f : m.faces()) {
+    Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+    for (auto v : m.fv_range(f)) sum += to_eigen_point(m.point(v));
+    split_points.push_back(sum / 3);
+  }
+  const auto at_a_split_point = [&](const Eigen::Vector3d& p) {
+    for (const auto& q : split_points)
+      if ((p - q).norm() < 1e-9 * o.target_edge_length) return true;
+    return false;
+  };
+  int64_t near_count = 0, at_rest = 0, moved_by_smoothing = 0, far = 0, smoothed_alike = 0;
+  for (size_t v = 0; v < c.points.size(); ++v) {
+    if ((c.points[v] - centre).norm() < 0.5 * near_options.rest_radius) {
+      ++near_count;
+      at_rest += at_a_split_point(c.points[v]);
+      moved_by_smoothing += !at_a_split_point(a.points[v]);
+    } else if ((c.points[v] - centre).norm() > 2 * near_options.rest_radius) {
+      ++far;
+      smoothed_alike += c.points[v] == a.points[v];
+    }
+  }
+  EXPECT_GT(near_count, 10);
+  // All but the few the untangling moves off the split (a corner it left below the floor).
+  EXPECT_GE(double(at_rest), 0.9 * double(near_count));
+  EXPECT_GT(moved_by_smoothing, near_count / 2) << "without rest_near they are smoothed";
+  std::printf("[ junctions ] rest_near: %lld of %lld vertices near the point where the split put "
+              "them (%lld without rest_near); %lld of %lld far ones as smoothed\n",
+              (long long)at_rest, (long long)near_count,
+              (long long)(near_count - moved_by_smoothing), (long long)smoothed_alike,
+              (long long)far);
+  EXPECT_GE(double(smoothed_alike), 0.95 * double(far)) << "far vertices are smoothed as before";
+  EXPECT_EQ(mesh::report(c, nullptr, {false}).inverted_faces, 0);
+  near_options.rest_radius = std::numeric_limits<double>::infinity();
+  EXPECT_THROW(junctions::recombine_junction(m, loops, near_options), InvalidInput);
+}
+
 TEST(Recombine, IsDeterministic) {
   const TriMesh m = sphere_with_holes(3, four_holes(), 0.4);
   const double h = bbox_diagonal(m) / 10;

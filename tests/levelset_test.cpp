@@ -1,6 +1,7 @@
 // Stage 2: fast marching with topology control (core/levelset/levelset.h).
 #include "angiomesh/isosurface/isosurface.h"
 #include "angiomesh/levelset/levelset.h"
+#include "angiomesh/mesh/report.h"
 #include "angiomesh/phantom/phantom.h"
 #include "angiomesh/util/error.h"
 #include "angiomesh/volume/io.h"
@@ -209,6 +210,54 @@ TEST(LevelsetTest, ClipsTheArrivalArtifactAtTheGivenTime) {
   for (size_t n = 0; n < clipped.size(); ++n)
     wrong += clipped[n] != std::min(r.arrival[n], float(2 * r.level));
   EXPECT_EQ(wrong, 0) << "each voxel holds min(eta, 2t), unreached voxels 2t";
+}
+
+// A bright box in a dark border with one voxel of f = 0.55 in the middle: the island costs (1 − f)² per step, so
+// the front wraps around it and meets itself there; topology control keeps the island from being
+// enclosed by a slit of blocked voxels out to the border, a fin inside the vessel. close_notches
+// closes it.
+TEST(LevelsetTest, ClosesTheSlitWhereTheFrontWrappedAroundALateBrightVoxel) {
+  Volume v = bright_box(15, 15, 15);
+  for (int64_t k = 0; k < 15; ++k)
+    for (int64_t j = 0; j < 15; ++j)
+      for (int64_t i = 0; i < 15; ++i)
+        if (std::min({i, j, k, 14 - i, 14 - j, 14 - k}) == 0) v.at(i, j, k) = 0.f;  // dark border
+  v.at(7, 7, 7) = 0.55f;
+  levelset::Options o;
+  o.level = 0.05;  // the box arrives within ~0.02, the island after 0.1
+  const auto plain = levelset::run(v, {Eigen::Vector3i(3, 7, 7)}, o);
+  ASSERT_FALSE(plain.inside[v.index(7, 7, 7)]) << "the island arrives after the level";
+  EXPECT_GT(plain.blocked, 0) << "the front met itself around the island";
+  EXPECT_EQ(plain.notches_closed, 0) << "close_notches is off by default";
+  const auto plain_surface = isosurface::run(v, plain);
+  EXPECT_GT(plain_surface.cut_faces, 0) << "the slit is a membrane of cut faces";
+
+  o.close_notches = true;
+  const auto closed = levelset::run(v, {Eigen::Vector3i(3, 7, 7)}, o);
+  EXPECT_EQ(closed.blocked, 0) << "every blocked voxel of the slit went in";
+  EXPECT_GT(closed.notches_closed, 0);
+  EXPECT_TRUE(closed.inside[v.index(7, 7, 7)]) << "the island went in with them";
+  EXPECT_EQ(closed.conquered, 13 * 13 * 13) << "all of the box off its border";
+  EXPECT_EQ(closed.conquered, plain.conquered + closed.notches_closed + closed.notch_voxels);
+  EXPECT_LE(closed.arrival[v.index(7, 7, 7)], float(*o.level)) << "added voxels arrive at t";
+  const auto surface = isosurface::run(v, closed);
+  EXPECT_EQ(surface.cut_faces, 0);
+  const auto report = mesh::report(surface.mesh);
+  EXPECT_TRUE(report.closed && report.manifold);
+  EXPECT_EQ(report.components, 1);
+  EXPECT_EQ(report.genus, 0);
+}
+
+// Dark voxels never go in: the gap topology control keeps between the two ends of a ring (the
+// torus) stays open with close_notches.
+TEST(LevelsetTest, KeepsTheCutOfARingWithCloseNotches) {
+  const Volume v = torus_volume();
+  levelset::Options o;
+  o.close_notches = true;
+  const auto r = levelset::run(v, {levelset::automatic_seed(v)}, o);
+  EXPECT_GT(r.blocked, 0) << "the ring is still cut";
+  const auto report = mesh::report(isosurface::run(v, r).mesh);
+  EXPECT_EQ(report.genus, 0);
 }
 
 TEST(LevelsetTest, MergesFrontsOfSeveralSeedsIntoOneObject) {

@@ -98,6 +98,34 @@ TEST_P(PipelineOnRealData, DefaultParametersGiveAQuadMeshWithinTheBounds) {
               whole.angle_deviation_mean);
 }
 
+// vtk-carotid-pcmra: where the front met itself inside the vessel (one bright voxel blocked,
+// (20, 14, 17)) the isosurface has a slit, a fin on which MIQ fails at every edge length and the
+// main junction is recombined. close_notches closes it, and MIQ meshes every junction.
+TEST(PipelineOnCarotid, ClosingTheNotchLetsMiqMeshEveryJunction) {
+  ANGIOMESH_REQUIRE_SHARED_DATA(data);
+  pipeline::Params params;
+  pipeline::apply(params, "close_notches", "on");
+  const auto result = pipeline::run({data / "vtk-carotid-pcmra/carotid.vtk", nullptr}, params);
+  ASSERT_EQ(result.last_stage, "assembly");
+  const auto stage = [&](const std::string& name) {
+    for (const auto& s : result.stages)
+      if (s.name == name) return s.stats;
+    return nlohmann::json();
+  };
+  EXPECT_GE(stage("levelset")["notches_closed"].get<int64_t>(), 1);
+  const auto junctions = stage("junctions");
+  EXPECT_EQ(junctions["recombined"].get<int64_t>(), 0) << junctions["recombined_junctions"];
+  EXPECT_EQ(junctions["kept_as_triangles"].get<int64_t>(), 0);
+  const auto whole = mesh::report(*result.mesh, nullptr, {.self_intersections = false});
+  EXPECT_TRUE(whole.closed && whole.manifold && whole.oriented);
+  EXPECT_EQ(whole.genus, 0);
+  EXPECT_EQ(whole.inverted_faces, 0);
+  EXPECT_GE(whole.quad_ratio, 0.95);
+  EXPECT_LE(whole.angle_deviation_mean, 10.0);
+  std::printf("carotid.vtk, close_notches=on: %zu faces, quad ratio %.3f, mean angle deviation "
+              "%.2f°\n", result.mesh->faces.size(), whole.quad_ratio, whole.angle_deviation_mean);
+}
+
 INSTANTIATE_TEST_SUITE_P(Shared, PipelineOnRealData,
                          ::testing::Values("vmtk-aorta-mra/aorta-surface-open-ends.stl",
                                            "vmtk-aorta-mra/aorta.mha",

@@ -107,6 +107,9 @@ void check_options(const RecombineOptions& o) {
   if (!(o.valence_weight >= 0 && o.valence_weight <= 10))
     throw InvalidInput("junctions", "valence_weight " + std::to_string(o.valence_weight) +
                                         " is outside [0, 10]");
+  if (!(o.rest_radius >= 0 && std::isfinite(o.rest_radius)))
+    throw InvalidInput("junctions", "rest_radius " + std::to_string(o.rest_radius) +
+                                        " is not a finite length >= 0");
   if (o.smoothing_iterations < 0 || o.smoothing_iterations > 100)
     throw InvalidInput("junctions", "smoothing_iterations " +
                                         std::to_string(o.smoothing_iterations) +
@@ -166,6 +169,9 @@ class Recombiner {
     mark("pairing and split");
     if (out_.failure.empty()) smooth();
     if (out_.failure.empty()) untangle();
+    // The split's own positions can leave a quad below the Jacobian floor (against the coarse
+    // normals): untangled again.
+    if (out_.failure.empty() && rest_near()) untangle();
     mark("smoothing");
     if (out_.failure.empty()) resolve_crossings();
     mark("crossings");
@@ -1054,25 +1060,7 @@ class Recombiner {
           std::sort(moving.begin(), moving.end());
           moving.erase(std::unique(moving.begin(), moving.end()), moving.end());
         }
-        // Back outright, then also the corners of any quad that now folds (a corner back and
-        // its neighbour not), until none does.
-        for (size_t done = 0; done < moving.size();) {
-          const size_t n = moving.size();
-          for (size_t i = done; i < n; ++i) {
-            const Vector3d& r = rest_[size_t(moving[i].idx())];
-            m.set_point(moving[i], {r.x(), r.y(), r.z()});
-          }
-          for (size_t i = done; i < n; ++i)
-            for (const int32_t f : faces_of(moving[i]))
-              if (!(min_jacobian(f) > 0))
-                for (const int32_t w : corners_[size_t(f)])
-                  if (w >= 0 && !boundary_[size_t(w)] &&
-                      to_eigen(m.point(PolyMesh::VertexHandle(w))) != rest_[size_t(w)])
-                    moving.emplace_back(w);
-          done = n;
-        }
-        std::sort(moving.begin(), moving.end());
-        moving.erase(std::unique(moving.begin(), moving.end()), moving.end());
+        back_to_rest(moving);
         crossing_moves_ += int64_t(moving.size());
         pairs = crossings_after_moving(soup, pairs, moving);
         continue;
@@ -1091,6 +1079,52 @@ class Recombiner {
       crossing_moves_ += int64_t(moving.size());
       pairs = crossings_after_moving(soup, pairs, moving);
     }
+  }
+
+  // `moving` back to where the split put them outright, then also the corners of any quad that
+  // now folds (a corner back and its neighbour not), until none does. `moving` ends sorted,
+  // without repeats, holding every vertex moved.
+  void back_to_rest(std::vector<PolyMesh::VertexHandle>& moving) {
+    auto& m = out_.mesh;
+    for (size_t done = 0; done < moving.size();) {
+      const size_t n = moving.size();
+      for (size_t i = done; i < n; ++i) {
+        const Vector3d& r = rest_[size_t(moving[i].idx())];
+        m.set_point(moving[i], {r.x(), r.y(), r.z()});
+      }
+      for (size_t i = done; i < n; ++i)
+        for (const int32_t f : faces_of(moving[i]))
+          if (!(min_jacobian(f) > 0))
+            for (const int32_t w : corners_[size_t(f)])
+              if (w >= 0 && !boundary_[size_t(w)] &&
+                  to_eigen(m.point(PolyMesh::VertexHandle(w))) != rest_[size_t(w)])
+                moving.emplace_back(w);
+      done = n;
+    }
+    std::sort(moving.begin(), moving.end());
+    moving.erase(std::unique(moving.begin(), moving.end()), moving.end());
+  }
+
+  // RecombineOptions::rest_near: the vertices whose split position lies that close to one of
+  // the points go back to it (as resolve_crossings does with the quads that cross). Returns
+  // whether any did.
+  bool rest_near() {
+    if (options_.rest_near.empty()) return false;
+    const double r2 = options_.rest_radius * options_.rest_radius;
+    std::vector<PolyMesh::VertexHandle> moving;
+    for (size_t v = 0; v < rest_.size(); ++v) {
+      if (boundary_[v]) continue;
+      for (const Vector3d& p : options_.rest_near)
+        if ((rest_[v] - p).squaredNorm() <= r2) {
+          moving.emplace_back(int32_t(v));
+          break;
+        }
+    }
+    back_to_rest(moving);
+    spdlog::debug("junctions: recombination at {:.3g} mm: {} vertices kept where the split put "
+                  "them (within {:.3g} mm of {} points)", length_, moving.size(),
+                  options_.rest_radius, options_.rest_near.size());
+    return !moving.empty();
   }
 
   // The crossing pairs of quads after `moved` moved, given those before: the pairs of quads

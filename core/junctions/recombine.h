@@ -32,6 +32,7 @@
 #include "angiomesh/junctions/junction_mesher.h"
 #include "angiomesh/mesh/mesh.h"
 
+#include <Eigen/Core>
 #include <cstdint>
 #include <vector>
 
@@ -59,6 +60,12 @@ struct RecombineOptions {
   bool collapse_fallback = true;  // a patch whose coarse attempts fail is next recombined on its
                                   // own triangles coarsened by collapses (quads of about h), before
                                   // its own triangles themselves (quads of h/2)
+  // Vertices whose split position lies within rest_radius (mm) of one of these points are not
+  // smoothed: they stay where the split put them (on the patch's own triangles where the split is
+  // exact), and so do the corners of a quad that would fold beside them. Stage 8 sets the places
+  // where a patch's smoothed quads crossed another piece; empty: everything is smoothed.
+  std::vector<Eigen::Vector3d> rest_near;
+  double rest_radius = 0;
 };
 
 // `loops` as for mesh_junction: the patch's boundary loops, each in the direction of its boundary

@@ -466,7 +466,6 @@ class Marcher {
     if (roots.size() > 1)
       spdlog::warn("levelset: {} separate fronts; keeping the largest ({} voxels)", roots.size(),
                    size_by_root[main_root]);
-    const size_t count = static_cast<size_t>(v_.voxel_count());
     // The state array becomes `inside`: only the voxels the front reached hold a state.
     for (const int64_t idx : touched_) state_[idx] = 0;
     for (size_t s = 0; s < keep_; ++s)
@@ -476,20 +475,94 @@ class Marcher {
       }
     r.inside = std::move(state_);
     r.arrival = std::move(eta_);  // η where the front went, +inf elsewhere
+    if (o_.close_notches) close_notches(r);
     for (const int64_t idx : touched_) {
       const float eta = r.arrival[idx];
-      if (r.inside[idx] || !(eta <= r.level)) continue;
+      // Border voxels are reached but never conquered (the object keeps off the border): not
+      // refused by topology control.
+      if (r.inside[idx] || !(eta <= r.level) || place(idx) == Place::kBorder) continue;
       int64_t edges = 0;
-      for (int n = 0; n < kLink; ++n) {
-        const int64_t y = idx + step_[n];
-        if (y >= 0 && y < int64_t(count) && r.inside[y]) ++edges;
-      }
+      for (int n = 0; n < kLink; ++n) edges += r.inside[idx + step_[n]] != 0;
       if (edges > 0) {
         ++r.blocked;
         r.cut_edges += edges;
       }
     }
     return r;
+  }
+
+  uint16_t inside_mask(const std::vector<uint8_t>& inside, int64_t idx) const {
+    uint16_t mask = 0;
+    for (int n = 0; n < kLink; ++n) mask |= uint16_t(uint16_t(inside[idx + step_[n]] != 0) << n);
+    return mask;
+  }
+
+  // Adding idx to the object keeps it contractible: its inside link neighbours form one non-empty
+  // piece and the others one piece (admit's test with a single front).
+  bool simple(const std::vector<uint8_t>& inside, int64_t idx) const {
+    const uint16_t mask = inside_mask(inside, idx);
+    return mask != 0 && tables_.inside_components[mask] == 1 &&
+           tables_.outside_components[mask] == 1;
+  }
+
+  // Notches (see levelset.h, Options::close_notches): every bright blocked voxel inside the level
+  // next to the object, in index order, in passes until one closes nothing (a slit several
+  // voxels long closes from its inner end).
+  void close_notches(Result& r) {
+    const float level = static_cast<float>(r.level);
+    std::vector<int64_t> notches;
+    for (const int64_t idx : touched_)
+      if (!r.inside[idx] && r.arrival[idx] <= level && f_[idx] >= o_.iso_intensity &&
+          place(idx) != Place::kBorder && inside_mask(r.inside, idx) != 0)
+        notches.push_back(idx);
+    std::sort(notches.begin(), notches.end());
+    for (int64_t before = -1; before != r.notches_closed;) {
+      before = r.notches_closed;
+      for (const int64_t b : notches)
+        if (!r.inside[b]) close_notch(r, b, level);
+    }
+  }
+
+  // Blocked voxel b into the object if it is simple, or once the bright voxels of its 3×3×3 cube
+  // that are simple additions went in (smallest η first, ties by index, in rounds until b is
+  // simple); where b never becomes simple they come out again in reverse order, each removal
+  // undoing a simple addition. Added voxels get η = min(η, t).
+  void close_notch(Result& r, int64_t b, float level) {
+    auto& inside = r.inside;
+    std::vector<int64_t> candidates, added;
+    if (!simple(inside, b)) {
+      const auto& d = v_.dims;
+      for (int64_t dk = -1; dk <= 1; ++dk)
+        for (int64_t dj = -1; dj <= 1; ++dj)
+          for (int64_t di = -1; di <= 1; ++di) {
+            const int64_t y = b + di + d[0] * (dj + d[1] * dk);
+            if (y != b && !inside[y] && f_[y] >= o_.iso_intensity && place(y) != Place::kBorder)
+              candidates.push_back(y);
+          }
+      std::sort(candidates.begin(), candidates.end(), [&](int64_t a, int64_t c) {
+        return std::pair(r.arrival[a], a) < std::pair(r.arrival[c], c);
+      });
+      bool closed = false;
+      for (bool progress = true; progress && !closed;) {
+        progress = false;
+        for (const int64_t y : candidates) {
+          if (inside[y] || !simple(inside, y)) continue;
+          inside[y] = 1;
+          added.push_back(y);
+          progress = true;
+          if ((closed = simple(inside, b))) break;
+        }
+      }
+      if (!closed) {
+        for (auto it = added.rbegin(); it != added.rend(); ++it) inside[*it] = 0;
+        return;
+      }
+    }
+    inside[b] = 1;
+    for (const int64_t y : added) r.arrival[y] = std::min(r.arrival[y], level);
+    r.conquered += int64_t(added.size()) + 1;
+    r.notch_voxels += int64_t(added.size());
+    ++r.notches_closed;
   }
 
   const Volume& v_;

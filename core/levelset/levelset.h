@@ -40,6 +40,7 @@ struct Options {
   double iso_intensity = 0.5;     // normalised intensity used to place vertices at sub-voxel accuracy
   double max_conquered_fraction = 0.5;  // hard stop: at most this fraction of the voxels
   double seed_min_intensity = 0.3;      // a seed voxel below this normalised intensity is background
+  bool close_notches = false;           // close blocked voxels walled in by bright voxels (see run)
 };
 
 enum class VoxelState : uint8_t { kFree = 0, kFront = 1, kConquered = 2, kBlocked = 3 };
@@ -53,6 +54,8 @@ struct Result {
   int64_t conquered = 0;             // voxels inside
   int64_t blocked = 0;               // voxels refused by topology control with η <= level
   int64_t cut_edges = 0;             // edges from inside voxels to those blocked voxels
+  int64_t notches_closed = 0;        // blocked voxels added after the march (close_notches)
+  int64_t notch_voxels = 0;          // bright voxels added around them
   int64_t merges = 0;                // fronts of different seeds joined
   int64_t popped = 0;                // heap pops (work measure)
   int64_t components = 0;            // connected components of the object (one per unmerged seed)
@@ -75,6 +78,17 @@ std::vector<Eigen::Vector3i> validate_seeds(const Volume& normalized,
 Eigen::Vector3i automatic_seed(const Volume& normalized, const Options& options = {},
                                const StageContext& context = {});
 
+// Notches (Options::close_notches, off by default). Where the front met itself inside a vessel
+// (noise leaves a few bright voxels late, and the front wraps around them) topology control
+// blocks a bright voxel and the isosurface gets a slit there: two sheets 2·(1 − cut_fraction)
+// voxels apart, a fin the later stages must follow (vtk-carotid-pcmra: MIQ failed on the patch
+// holding it at every edge length). With close_notches, after the march each bright blocked
+// voxel next to the object is tried: the bright voxels of its 3×3×3 cube that are simple
+// additions go in, smallest η first, until the blocked voxel itself is simple, then it goes in;
+// where it never becomes simple, nothing changes. Every change is a simple addition, so the
+// object stays contractible; dark voxels never go in, so the gap between two touching vessels
+// (dark) is kept. The added voxels get η = t.
+//
 // Runs the march. `normalized` holds intensities in [0,1]. With options.level unset the level is
 // chosen on the growth curve: the march records, in conquest order, how many bright (f >= iso)
 // and dark voxels are conquered, and t is the arrival time that minimises dark-conquered plus

@@ -64,6 +64,12 @@ const std::map<std::string, Spec>& specs() {
         [](Params& p, const std::string& k, const std::string& v) {
           p.cost_min = parse_double(k, v, 1e-9, 1.0);
         }}},
+      {"close_notches",
+       {"off, on|off: close the slits topology control leaves where the front met itself inside "
+        "bright vessel (levelset/levelset.h)",
+        [](Params& p, const std::string& k, const std::string& v) {
+          p.close_notches = parse_bool(k, v);
+        }}},
       {"target_edge_length",
        {"auto | mm in [0.01, 100] (auto: the mean voxel spacing; a surface file: its mean edge length)",
         [](Params& p, const std::string& k, const std::string& v) {
@@ -266,6 +272,7 @@ nlohmann::json to_json(const Params& p) {
       {"seeds", seeds},
       {"level", p.level ? nlohmann::json(*p.level) : nlohmann::json("auto")},
       {"cost_min", p.cost_min},
+      {"close_notches", p.close_notches},
       {"target_edge_length",
        p.target_edge_length ? nlohmann::json(*p.target_edge_length) : nlohmann::json("auto")},
       {"smoothing_iterations", p.smoothing_iterations},

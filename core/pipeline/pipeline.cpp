@@ -93,10 +93,13 @@ struct State {
   std::vector<int32_t> interface_patch;  // per interface: the miq_patches entry meshed beside it
   struct MiqPatch {
     std::vector<int32_t> segments, interfaces;
-    // Kept when the patch's quads were recombined on its triangles coarsened by collapses: should
-    // they cross another piece, the patch is recombined again without collapses (quads of h/2 on
-    // its own triangles) before it goes back to its triangles.
-    std::shared_ptr<const JunctionPatch> collapsed;
+    // The patch itself, for stage 8's fallbacks when its quads cross another piece (see
+    // run_tubes): quads on its own triangles (where they were on its triangles coarsened by
+    // collapses), then flat quads on its own triangles, then its triangles.
+    std::shared_ptr<const JunctionPatch> patch;
+    bool collapsed = false;  // its quads were recombined on its triangles coarsened by collapses
+    int fallbacks = 0;       // how many of those quad fallbacks it has had
+    std::vector<Eigen::Vector3d> crossed_at;  // where its quads crossed another piece
   };
   std::vector<MiqPatch> miq_patches;     // stage 7's patches meshed by MIQ
   double junction_hausdorff = 0;  // mm: the farthest junction mesh from its triangles (stage 7)
@@ -158,6 +161,7 @@ nlohmann::json run_volume(State& s, const StageContext& ctx, Artifact& artifact)
 nlohmann::json run_levelset(State& s, const StageContext& ctx, Artifact& artifact) {
   auto& o = s.levelset_options;
   o.cost_min = s.params.cost_min;
+  o.close_notches = s.params.close_notches;
   o.level = s.params.level;
   std::vector<Eigen::Vector3i> seeds;
   std::string seed_rule = "given";
@@ -189,6 +193,7 @@ nlohmann::json run_levelset(State& s, const StageContext& ctx, Artifact& artifac
           {"seeds", seed_list},        {"seed_rule", seed_rule},
           {"conquered_voxels", r.conquered}, {"blocked_voxels", r.blocked},
           {"cut_edges", r.cut_edges},  {"merges", r.merges},
+          {"notches_closed", r.notches_closed}, {"notch_voxels", r.notch_voxels},
           {"fronts", r.components},    {"heap_pops", r.popped},
           {"voxels_per_second", r.seconds > 0 ? double(r.popped) / r.seconds : 0.0}};
 }
@@ -459,7 +464,7 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
     return {{"mesher", "triangles"}, {"junctions", junctions}, {"faces", faces}};
   }
 
-  const auto patches = junction_patches(seg);
+  auto patches = junction_patches(seg);
   junctions::JunctionOptions options;
   options.target_edge_length = s.target_edge_length;
   const junctions::RecombineOptions recombine = recombine_options(s);
@@ -542,6 +547,7 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
   double seconds = 0, hausdorff = 0;
   nlohmann::json kept = nlohmann::json::array(), recombined = nlohmann::json::array();
   int64_t irregular = 0;  // of the recombined patches
+  std::vector<std::pair<size_t, int32_t>> meshed_patch;  // (patches index, miq_patches entry)
   for (size_t i = 0; i < patches.size(); ++i) {
     const auto& patch = patches[i];
     std::string name = patch.segments.size() > 1 ? "junction segments " : "junction segment ";
@@ -572,8 +578,8 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
       irregular += jm.stats.irregular_vertices;
     }
     const auto patch_id = int32_t(s.miq_patches.size());
-    s.miq_patches.push_back({patch.segments, patch.interfaces,
-                             jm.stats.collapses ? std::make_shared<JunctionPatch>(patch) : nullptr});
+    s.miq_patches.push_back({patch.segments, patch.interfaces, nullptr, jm.stats.collapses > 0});
+    meshed_patch.emplace_back(i, patch_id);
     faces += int64_t(jm.mesh.n_faces());
     quads += jm.stats.quads;
     singularities += jm.stats.singularities;
@@ -599,6 +605,9 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
                         meshed[order[i]].stats.parametrisation_seconds}});
   }
   s.junction_hausdorff = hausdorff;
+  if (s.params.junction_fallback == JunctionFallback::kQuads)
+    for (const auto& [i, patch_id] : meshed_patch)
+      s.miq_patches[size_t(patch_id)].patch = std::make_shared<JunctionPatch>(std::move(patches[i]));
   artifact.mesh = pieces_soup(s.pieces, false);
   return {{"mesher", "miq"},
           {"slowest", slowest},
@@ -943,6 +952,9 @@ struct Crossings {
   // triangles, crossed a cap of a few hundred: the cap alone goes back). The next round checks
   // again, and a patch still crossing goes back then.
   std::set<int32_t> first_patches;
+  // Per patch, the centroids of the crossing faces it was found in this time (both faces of
+  // each pair), for its quad fallbacks.
+  std::map<int32_t, std::vector<Eigen::Vector3d>> crossed_at;
   int64_t pairs = 0;
 };
 // What the last crossing check saw, so the next one tests only the pieces that changed since:
@@ -1069,10 +1081,18 @@ Crossings crossing_pieces(const State& s, CrossingMemo& memo) {
                     remeshed[size_t(piece_of[size_t(fb)])] ? "re-meshed" : "triangles");
     }
   }
+  const auto centroid = [&](int32_t f) {
+    Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+    for (const int32_t v : soup.faces[size_t(f)]) sum += soup.points[size_t(v)];
+    return Eigen::Vector3d(sum / double(soup.faces[size_t(f)].size()));
+  };
   for (const auto& [a, b] : found) {
     const auto ka = size_t(piece_of[size_t(a)]), kb = size_t(piece_of[size_t(b)]);
     pairs.emplace_back(key[ka], key[kb]);
     note(ka, kb);
+    for (const size_t k : {ka, kb})
+      if (const int32_t p = remeshed[k] ? patch_of_piece(k) : -1; p >= 0)
+        for (const int32_t f : {a, b}) c.crossed_at[p].push_back(centroid(f));
   }
   c.pairs = int64_t(pairs.size());
   memo.hash = std::move(hash);
@@ -1100,6 +1120,7 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
   nlohmann::json demoted = nlohmann::json::array();
   nlohmann::json demoted_for_crossings = nlohmann::json::array();
   nlohmann::json recombined_again = nlohmann::json::array();
+  nlohmann::json flat_quads = nlohmann::json::array();
   std::set<int32_t> isotropic_tubes, crossing_tubes;
   TubeCache cache;
   CrossingMemo memo;
@@ -1115,6 +1136,10 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
       ctx.cancel.throw_if_cancelled("tubes");
       const auto checked = std::chrono::steady_clock::now();
       const Crossings c = crossing_pieces(s, memo);
+      for (const auto& [p, points] : c.crossed_at) {
+        auto& at = s.miq_patches[size_t(p)].crossed_at;
+        at.insert(at.end(), points.begin(), points.end());
+      }
       const std::chrono::duration<double> took = std::chrono::steady_clock::now() - checked;
       spdlog::debug("tubes: crossing check, round {}: {} pairs, {} tubes, {} patches, {:.2f} s",
                     rounds + 1, c.pairs, c.tubes.size(), c.patches.size(), took.count());
@@ -1146,6 +1171,7 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
       stats["junctions_kept_as_triangles_for_tubes"] = demoted;
       stats["junctions_kept_as_triangles_for_crossings"] = demoted_for_crossings;
       stats["junctions_recombined_on_their_triangles_for_crossings"] = recombined_again;
+      stats["junctions_flat_quads_for_crossings"] = flat_quads;
       stats["tubes_kept_as_triangles_for_crossings"] = crossing_tubes.size();
       stats["crossing_pairs_between_pieces"] = crossing_pairs_found;
       stats["crossing_check_rounds"] = rounds;
@@ -1166,23 +1192,46 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
         s.interface_samples[size_t(k)] = {};
         s.interface_patch[size_t(k)] = -1;
       }
-      if (const auto collapsed = std::move(patch.collapsed)) {
-        // Quads on collapsed triangles first go back to quads on the patch's own triangles.
+      // Under junction_fallback=quads, quads before triangles. A patch whose quads cross another
+      // piece is recombined on its own triangles with the vertices within 2h of where it crossed
+      // left where the split put them, on those triangles (its quads were MIQ's, or were
+      // recombined coarsely, on collapses or on its own triangles smoothed there); should that
+      // cross again, its own triangles split without any smoothing, which cross nothing the
+      // triangles would not. A patch that goes back for a tube that cannot meet it is recombined
+      // on its own triangles only where its quads were on collapses of them.
+      bool quads_again = false;
+      const int fallbacks = crossing_demotion ? 2 : patch.collapsed ? 1 : 0;
+      while (!quads_again && patch.patch && patch.fallbacks < fallbacks) {
+        const bool flat = ++patch.fallbacks == 2;
         junctions::RecombineOptions o = recombine_options(s);
         o.collapse_fallback = false;
         o.decimate_large = false;
+        o.coarse_max_faces = 0;
+        if (flat) o.smoothing_iterations = 0;
+        if (crossing_demotion) {
+          o.rest_near = patch.crossed_at;
+          o.rest_radius = 2 * s.target_edge_length;
+        }
         junctions::JunctionMesh jm;
         try {
-          jm = junctions::recombine_junction(collapsed->mesh, collapsed->loops, o);
+          jm = junctions::recombine_junction(patch.patch->mesh, patch.patch->loops, o);
         } catch (const Error& e) {
           jm.failure = e.message();
         }
         if (jm.failure.empty()) {
-          s.pieces.push_back(junction_piece(s, *collapsed, p, jm));
-          recombined_again.push_back(patch.segments);
+          s.pieces.push_back(junction_piece(s, *patch.patch, p, jm));
+          (flat ? flat_quads : recombined_again).push_back(patch.segments);
+          spdlog::info("tubes: junction segment {}: {} for crossings, {} quads", patch.segments[0],
+                       flat ? "flat quads on its own triangles" : "quads on its own triangles",
+                       s.pieces.back().mesh.n_faces());
+          quads_again = true;
           continue;
         }
+        spdlog::debug("tubes: junction segment {}: {} quads for crossings failed: {}",
+                      patch.segments[0], flat ? "flat" : "recombined", jm.failure);
       }
+      if (quads_again) continue;
+      patch.patch.reset();
       int64_t faces = 0;
       keep_triangles(s, patch.segments, faces);
       (crossing_demotion ? demoted_for_crossings : demoted).push_back(patch.segments);
