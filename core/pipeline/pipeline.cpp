@@ -1175,6 +1175,7 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
       stats["tubes_kept_as_triangles_for_crossings"] = crossing_tubes.size();
       stats["crossing_pairs_between_pieces"] = crossing_pairs_found;
       stats["crossing_check_rounds"] = rounds;
+      for (auto& patch : s.miq_patches) patch.patch.reset();  // no fallback after this stage
       artifact.kind = Artifact::Kind::kMesh;
       artifact.mesh = pieces_soup(s.pieces, true);
       return stats;
@@ -1221,14 +1222,15 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
         if (jm.failure.empty()) {
           s.pieces.push_back(junction_piece(s, *patch.patch, p, jm));
           (flat ? flat_quads : recombined_again).push_back(patch.segments);
-          spdlog::info("tubes: junction segment {}: {} for crossings, {} quads", patch.segments[0],
+          spdlog::info("tubes: junction segment {}: {} {}, {} quads", patch.segments[0],
                        flat ? "flat quads on its own triangles" : "quads on its own triangles",
+                       crossing_demotion ? "for crossings" : "for a tube beside it",
                        s.pieces.back().mesh.n_faces());
           quads_again = true;
           continue;
         }
-        spdlog::debug("tubes: junction segment {}: {} quads for crossings failed: {}",
-                      patch.segments[0], flat ? "flat" : "recombined", jm.failure);
+        spdlog::debug("tubes: junction segment {}: {} quads failed: {}", patch.segments[0],
+                      flat ? "flat" : "recombined", jm.failure);
       }
       if (quads_again) continue;
       patch.patch.reset();
