@@ -302,16 +302,17 @@ class Recombiner {
     return true;
   }
 
-  // 1'. The patch coarsened to about length_ by edge collapses alone, for a patch too large for
-  // the remeshing to keep its walls apart (AVM's nidus: vessels lying against each other a
-  // fraction of a voxel apart; CGAL's relaxation and projection cross them): every vertex left is
-  // one of the patch's, where it was, and an edge collapses only if that keeps the topology (link
-  // condition), turns no triangle by more than kMaxTurn, makes no edge longer than kLongest ×
-  // length_ and makes no triangle cross another (the mesh report's exact test, against the
-  // triangles near it). Shortest edges first, while shorter than kShortest × length_ (Botsch and
-  // Kobbelt's bounds). Interface vertices all stay: the interfaces keep the patch's own edges
-  // (and, split without their midpoints, the tubes meet the junction at the interface's own
-  // vertices).
+  // 1'. The patch coarsened to about length_ by edge collapses, for a patch too large for the
+  // remeshing to keep its walls apart (AVM's nidus: vessels lying against each other a fraction
+  // of a voxel apart; CGAL's relaxation and projection cross them): an edge collapses only if
+  // that keeps the topology (link condition), turns no triangle by more than kMaxTurn, makes no
+  // edge longer than kLongest × length_ and makes no triangle cross another (the mesh report's
+  // exact test, against the triangles near it). Shortest edges first, while shorter than
+  // kShortest × length_ (Botsch and Kobbelt's bounds). Then Botsch and Kobbelt's other two steps,
+  // each under the same turn and crossing checks: edge flips towards valence 6 where the two
+  // triangles are nearly flat, and a tangential relaxation that keeps ridges and tips. Interface
+  // vertices all stay: the interfaces keep the patch's own edges (and, split without their
+  // midpoints, the tubes meet the junction at the interface's own vertices).
   void decimate() {
     const double shortest = kShortest * length_, longest2 = std::pow(kLongest * length_, 2);
     const double min_turn = std::cos(kMaxTurn);
@@ -335,22 +336,23 @@ class Recombiner {
     std::vector<uint32_t> stamp(coarse_.number_of_faces(), 0);
     uint32_t search = 0;
 
+    // take(f) for each triangle whose box may meet `box`, once.
+    const auto near = [&](const Eigen::AlignedBox3d& box, auto&& take) {
+      ++search;
+      cells(box, [&](int64_t key) {
+        const auto it = grid.find(key);
+        if (it == grid.end()) return;
+        for (const uint32_t i : it->second)
+          if (stamp[i] != search && boxes[i].intersects(box)) {
+            stamp[i] = search;  // filed in several cells
+            take(Coarse::Face_index(i));
+          }
+      });
+    };
     // Whether p → q (p removed, q kept where it is) passes every test but the link condition.
     const auto acceptable = [&](Halfedge pq) {
       if (CGAL::is_border(coarse_.source(pq), coarse_)) return false;
-      ++search;
-      return collapse_keeps_apart(pq, min_turn, longest2, [&](const Eigen::AlignedBox3d& box,
-                                                              auto&& take) {
-        cells(box, [&](int64_t key) {
-          const auto it = grid.find(key);
-          if (it == grid.end()) return;
-          for (const uint32_t i : it->second)
-            if (stamp[i] != search && boxes[i].intersects(box)) {
-              stamp[i] = search;  // filed in several cells
-              take(Coarse::Face_index(i));
-            }
-        });
-      });
+      return collapse_keeps_apart(pq, min_turn, longest2, near);
     };
 
     using Entry = std::pair<double, uint32_t>;  // squared length, edge
@@ -389,6 +391,141 @@ class Recombiner {
     }
     spdlog::debug("junctions: recombination at {:.3g} mm: {} collapses, {} triangles left",
                   length_, collapses, coarse_.number_of_faces());
+
+    int64_t flips = 0, moves = 0;
+    // Edge flips towards valence 6 (4 on an interface): an interior edge whose two triangles
+    // are within 10° of flat flips where that lowers the squared valence excess of its four
+    // vertices, the new triangles turn by less than kMaxTurn from the old ones and cross none
+    // near them. Rounds over the edges in index order until none flips, at most kFlipRounds.
+    // (Flips alone made aorta.mha's largest patch pair worse — thinner triangles — the
+    // relaxation after them is what pays: corners 11.65° → 10.20°, unpaired 1,753 → 771.)
+    const auto excess = [&](Coarse::Vertex_index v, int change) {
+      const int target = CGAL::is_border(v, coarse_) ? 4 : 6;
+      const int d = int(coarse_.degree(v)) + change - target;
+      return d * d;
+    };
+    for (int round = 0; round < kFlipRounds; ++round) {
+      int64_t flipped = 0;
+      for (auto e : coarse_.edges()) {
+        if (coarse_.is_removed(e) || coarse_.is_border(e)) continue;
+        const auto h = coarse_.halfedge(e), o = coarse_.opposite(h);
+        const auto a = coarse_.target(h), b = coarse_.source(h);
+        const auto c = coarse_.target(coarse_.next(h)), d = coarse_.target(coarse_.next(o));
+        if (excess(a, -1) + excess(b, -1) + excess(c, 1) + excess(d, 1) >=
+            excess(a, 0) + excess(b, 0) + excess(c, 0) + excess(d, 0))
+          continue;
+        if (coarse_.degree(a) <= 3 || coarse_.degree(b) <= 3) continue;
+        if (coarse_.halfedge(c, d) != Halfedge()) continue;
+        const Vector3d n0 = area_normal(coarse_.face(h)), n1 = area_normal(coarse_.face(o));
+        // Only nearly flat pairs: a flip across a ridge would move the surface.
+        if (!(n0.dot(n1) > kFlipFlat * n0.norm() * n1.norm())) continue;
+        const std::array<std::array<Vector3d, 3>, 2> fresh{
+            {{point(b), point(d), point(c)}, {point(a), point(c), point(d)}}};
+        bool turns = false;
+        for (const auto& t : fresh) {
+          const Vector3d nn = (t[1] - t[0]).cross(t[2] - t[0]);
+          for (const Vector3d& before : {n0, n1})
+            turns = turns || !(nn.dot(before) > min_turn * nn.norm() * before.norm());
+        }
+        if (turns) continue;
+        CGAL::Euler::flip_edge(h, coarse_);
+        const std::vector<Coarse::Face_index> pair{coarse_.face(h),
+                                                   coarse_.face(coarse_.opposite(h))};
+        Eigen::AlignedBox3d box;
+        for (auto f : pair) box.extend(box_of(f));
+        for (auto f : pair) file(f);
+        if (!star_crosses_nothing(pair, box, near)) {
+          CGAL::Euler::flip_edge(h, coarse_);  // back (the two faces may trade triangles)
+          file(coarse_.face(h));
+          file(coarse_.face(coarse_.opposite(h)));
+          continue;
+        }
+        ++flipped;
+      }
+      flips += flipped;
+      if (flipped == 0) break;
+    }
+
+    // Then a tangential relaxation under the same checks: collapses alone keep every vertex
+    // where it was and leave triangles that pair badly (aorta.mha's largest patch: 25 % of them
+    // unpaired, against 7 % on CGAL's remeshing). Each interior vertex, in index order, moves
+    // halfway to the mean of its neighbours in its tangent plane and onto the patch on the side
+    // it faces; the move is kept only if no triangle of its star turns by more than kMaxTurn,
+    // the moved star still passes within kRelaxReach·h of where the vertex was (a ridge or a tip
+    // stays) and crosses no triangle near it. kRelaxRounds rounds (more drift: 6 rounds gave
+    // 11.2° and a larger distance on that patch).
+    for (int round = 0; round < kRelaxRounds; ++round)
+      for (auto v : coarse_.vertices()) {
+        if (CGAL::is_border(v, coarse_)) continue;
+        Vector3d mean = Vector3d::Zero(), normal = Vector3d::Zero();
+        int n = 0;
+        std::vector<Coarse::Face_index> star;
+        for (auto h : CGAL::halfedges_around_target(coarse_.halfedge(v), coarse_)) {
+          mean += point(coarse_.source(h));
+          ++n;
+          star.push_back(coarse_.face(h));
+          normal += area_normal(coarse_.face(h));
+        }
+        if (n < 3 || !(normal.squaredNorm() > 0)) continue;
+        const Vector3d p = point(v), unit = normal.normalized();
+        Vector3d step = 0.5 * (mean / n - p);
+        step -= step.dot(unit) * unit;
+        const Vector3d to = tree_.closest_point(p + step, &normal);
+        std::vector<Vector3d> before;
+        for (auto f : star) before.push_back(area_normal(f));
+        coarse_.point(v) = K::Point_3(to.x(), to.y(), to.z());
+        bool keep = true;
+        Eigen::AlignedBox3d box;
+        double left = std::numeric_limits<double>::infinity();  // from p to the moved star
+        for (size_t i = 0; i < star.size() && keep; ++i) {
+          const Vector3d after = area_normal(star[i]);
+          keep = after.dot(before[i]) > min_turn * after.norm() * before[i].norm();
+          box.extend(box_of(star[i]));
+          const auto h = coarse_.halfedge(star[i]);
+          left = std::min(left, (mesh::closest_on_triangle(p, point(coarse_.source(h)),
+                                                           point(coarse_.target(h)),
+                                                           point(coarse_.target(coarse_.next(h)))) -
+                                 p).norm());
+        }
+        // A vertex on a ridge or a tip stays: the moved star must still pass close to it.
+        keep = keep && left <= kRelaxReach * options_.target_edge_length;
+        keep = keep && star_crosses_nothing(star, box, near);
+        if (!keep) {
+          coarse_.point(v) = K::Point_3(p.x(), p.y(), p.z());
+          continue;
+        }
+        for (auto f : star) file(f);
+        ++moves;
+      }
+    spdlog::debug("junctions: recombination at {:.3g} mm: {} flips, {} relaxation moves", length_,
+                  flips, moves);
+  }
+
+  // Whether the triangles `star` cross none of the triangles `near(box, take)` offers
+  // (the mesh report's exact test; removed ones and the star's own are dropped here).
+  template <class Near>
+  bool star_crosses_nothing(const std::vector<Coarse::Face_index>& star,
+                            const Eigen::AlignedBox3d& box, Near&& near) const {
+    PolygonSoup soup;
+    std::unordered_map<uint32_t, int32_t> index;
+    const auto id = [&](Coarse::Vertex_index w) {
+      const auto [at, added] = index.emplace(uint32_t(w.idx()), int32_t(soup.points.size()));
+      if (added) soup.points.push_back(point(w));
+      return at->second;
+    };
+    const auto add = [&](Coarse::Face_index f) {
+      std::vector<int32_t> face;
+      for (auto w : CGAL::vertices_around_face(coarse_.halfedge(f), coarse_)) face.push_back(id(w));
+      soup.faces.push_back(std::move(face));
+    };
+    for (auto f : star) add(f);
+    near(box, [&](Coarse::Face_index f) {
+      if (coarse_.is_removed(f) || std::find(star.begin(), star.end(), f) != star.end()) return;
+      add(f);
+    });
+    for (const auto& [a, b] : mesh::self_intersecting_pairs(soup))
+      if (size_t(a) < star.size()) return false;
+    return true;
   }
 
   // A conditioned surface can hold flat folds: the two triangles of an edge folded onto each
@@ -1361,6 +1498,11 @@ class Recombiner {
   static constexpr double kFlatFold = 170 * std::numbers::pi / 180;  // normals this far apart
   static constexpr double kFlatArea = 1e-8;  // 2·area / longest edge² of a flat triangle
   static constexpr int kFoldRounds = 10;
+  static constexpr int kRelaxRounds = 3;  // of decimate()'s checked relaxation
+  static constexpr double kRelaxReach = 0.25;  // × h: how far a relaxed star may leave its vertex
+  static constexpr int kFlipRounds = 5;   // of decimate()'s valence flips
+  static const inline double kFlipFlat = std::cos(10 * std::numbers::pi / 180);  // flips only
+                                                                      // where normals are closer
 
   const TriMesh& patch_;
   const std::vector<std::vector<int32_t>>& loops_;

@@ -53,10 +53,10 @@ struct RecombineOptions {
   int64_t coarse_max_faces = 50000;  // a patch with more triangles is not remeshed coarsely
                                      // (that crosses the walls of one that large: AVM's nidus)
                                      // but recombined on its own triangles (quads of h/2), >= 0
-  bool decimate_large = false;  // such a patch is first coarsened by edge collapses alone (its
-                                // own vertices, no crossing made; quads of about h): ~2.7× fewer
-                                // quads and faster, but corners further off 90° (AVM's nidus:
-                                // 188k quads at 11.3° against 512k at 9.8°)
+  bool decimate_large = false;  // such a patch is first coarsened by edge collapses, flips and
+                                // a relaxation, each checked for crossings (quads of about h):
+                                // fewer, better quads but slower (AVM's nidus: 314k quads at
+                                // 9.2° in 15 s against 506k at 9.8° in 8.5 s)
   bool collapse_fallback = true;  // a patch whose coarse attempts fail is next recombined on its
                                   // own triangles coarsened by collapses (quads of about h), before
                                   // its own triangles themselves (quads of h/2)
