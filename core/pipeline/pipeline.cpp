@@ -715,7 +715,8 @@ class TubeCache {
 // in `crossing_tubes` crossed another piece at anisotropy 1 too and keep their triangles.
 nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<int32_t>& demote,
                                 const std::set<int32_t>& isotropic_tubes,
-                                const std::set<int32_t>& crossing_tubes, TubeCache& cache) {
+                                const std::set<int32_t>& crossing_tubes, TubeCache& cache,
+                                std::set<int32_t>& warned) {
   const auto& seg = s.segmentation;
   std::vector<tubes::Tube> inputs;
   std::vector<std::vector<int32_t>> maps;  // per tube: its vertices in the segmented mesh
@@ -866,13 +867,16 @@ nlohmann::json mesh_tube_pieces(State& s, const StageContext& ctx, std::vector<i
     if (!unusable(meshed[t].stats)) deviation = std::max(deviation, meshed[t].stats.deviation);
     if (unusable(meshed[t].stats)) {
       const auto& check = meshed[t].stats;
+      // Once per tube: the crossing check's later rounds mesh the same tubes again.
+      const auto level = warned.insert(segment_of[t]).second ? spdlog::level::warn
+                                                              : spdlog::level::debug;
       if (crosses_another) {
-        spdlog::warn("tubes: tube segment {} crosses another piece; kept as triangles",
-                     segment_of[t]);
+        spdlog::log(level, "tubes: tube segment {} crosses another piece; kept as triangles",
+                    segment_of[t]);
       } else {
-        spdlog::warn("tubes: tube segment {} has {} inverted, {} degenerate and {} crossing "
-                     "faces; kept as triangles", segment_of[t], check.inverted_faces,
-                     check.degenerate_faces, meshed[t].stats.self_intersections);
+        spdlog::log(level, "tubes: tube segment {} has {} inverted, {} degenerate and {} crossing "
+                    "faces; kept as triangles", segment_of[t], check.inverted_faces,
+                    check.degenerate_faces, meshed[t].stats.self_intersections);
       }
       kept_list.push_back({{"segment", segment_of[t]},
                            {"inverted_faces", check.inverted_faces},
@@ -1123,6 +1127,7 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
   nlohmann::json flat_quads = nlohmann::json::array();
   std::set<int32_t> isotropic_tubes, crossing_tubes;
   TubeCache cache;
+  std::set<int32_t> warned_tubes;  // tubes whose fallback to triangles was logged as a warning
   CrossingMemo memo;
   int64_t crossing_pairs_found = 0;
   int rounds = 0;
@@ -1130,7 +1135,7 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
     const size_t junction_pieces = s.pieces.size();  // stage 7's pieces come first
     std::vector<int32_t> demote;
     nlohmann::json stats =
-        mesh_tube_pieces(s, ctx, demote, isotropic_tubes, crossing_tubes, cache);
+        mesh_tube_pieces(s, ctx, demote, isotropic_tubes, crossing_tubes, cache, warned_tubes);
     bool crossing_demotion = false;
     if (demote.empty() && rounds < kCrossingRounds) {
       ctx.cancel.throw_if_cancelled("tubes");
