@@ -254,6 +254,31 @@ class Recombiner {
     return box;
   }
 
+  // A few coarse triangles as a soup for the mesh report's exact crossing test, coarse vertices
+  // shared by index (triangles that meet at a corner or an edge touch, they do not cross).
+  struct LocalSoup {
+    const Recombiner& r;
+    PolygonSoup soup;
+    std::unordered_map<uint32_t, int32_t> index;
+    int32_t id(Coarse::Vertex_index v) {
+      const auto [at, added] = index.emplace(uint32_t(v.idx()), int32_t(soup.points.size()));
+      if (added) soup.points.push_back(r.point(v));
+      return at->second;
+    }
+    void add(Coarse::Face_index f) {
+      std::vector<int32_t> face;
+      for (auto v : CGAL::vertices_around_face(r.coarse_.halfedge(f), r.coarse_))
+        face.push_back(id(v));
+      soup.faces.push_back(std::move(face));
+    }
+    // Whether one of the first `own` faces crosses another face.
+    bool crosses(size_t own) const {
+      for (const auto& [a, b] : mesh::self_intersecting_pairs(soup))
+        if (size_t(a) < own) return true;
+      return false;
+    }
+  };
+
   // Whether collapsing pq's source p into its target q (which stays where it is) keeps the
   // triangles that p's others become turned by less than acos(min_turn) (0: the same way), with
   // no edge from q longer than √longest2, and crossing no triangle: the mesh report's exact test
@@ -263,13 +288,7 @@ class Recombiner {
   bool collapse_keeps_apart(Halfedge pq, double min_turn, double longest2, Near&& near) const {
     const auto p = coarse_.source(pq), q = coarse_.target(pq);
     const auto gone0 = coarse_.face(pq), gone1 = coarse_.face(coarse_.opposite(pq));
-    PolygonSoup soup;
-    std::unordered_map<uint32_t, int32_t> index;
-    const auto id = [&](Coarse::Vertex_index v) {
-      const auto [at, added] = index.emplace(uint32_t(v.idx()), int32_t(soup.points.size()));
-      if (added) soup.points.push_back(point(v));
-      return at->second;
-    };
+    LocalSoup local{*this, {}, {}};
     Eigen::AlignedBox3d box;
     std::vector<Coarse::Face_index> star;
     for (auto f : CGAL::faces_around_target(coarse_.opposite(pq), coarse_)) {
@@ -282,24 +301,20 @@ class Recombiner {
       for (auto v : CGAL::vertices_around_face(coarse_.halfedge(f), coarse_)) {
         const auto w = v == p ? q : v;
         c[size_t(k++)] = point(w);
-        face.push_back(id(w));
+        face.push_back(local.id(w));
         if (v != p && (point(v) - point(q)).squaredNorm() > longest2) return false;
       }
       const Vector3d before = area_normal(f), after = (c[1] - c[0]).cross(c[2] - c[0]);
       if (!(after.dot(before) > min_turn * after.norm() * before.norm())) return false;
       for (const auto& x : c) box.extend(x);
-      soup.faces.push_back(std::move(face));
+      local.soup.faces.push_back(std::move(face));
     }
-    const size_t moved = soup.faces.size();
+    const size_t moved = local.soup.faces.size();
     near(box, [&](Coarse::Face_index f) {
       if (coarse_.is_removed(f) || std::find(star.begin(), star.end(), f) != star.end()) return;
-      std::vector<int32_t> face;
-      for (auto v : CGAL::vertices_around_face(coarse_.halfedge(f), coarse_)) face.push_back(id(v));
-      soup.faces.push_back(std::move(face));
+      local.add(f);
     });
-    for (const auto& [a, b] : mesh::self_intersecting_pairs(soup))
-      if (size_t(a) < moved) return false;
-    return true;
+    return !local.crosses(moved);
   }
 
   // 1'. The patch coarsened to about length_ by edge collapses, for a patch too large for the
@@ -454,12 +469,14 @@ class Recombiner {
     // the moved star still passes within kRelaxReach·h of where the vertex was (a ridge or a tip
     // stays) and crosses no triangle near it. kRelaxRounds rounds (more drift: 6 rounds gave
     // 11.2° and a larger distance on that patch).
+    std::vector<Coarse::Face_index> star;
+    std::vector<Vector3d> before;
     for (int round = 0; round < kRelaxRounds; ++round)
       for (auto v : coarse_.vertices()) {
         if (CGAL::is_border(v, coarse_)) continue;
         Vector3d mean = Vector3d::Zero(), normal = Vector3d::Zero();
         int n = 0;
-        std::vector<Coarse::Face_index> star;
+        star.clear();
         for (auto h : CGAL::halfedges_around_target(coarse_.halfedge(v), coarse_)) {
           mean += point(coarse_.source(h));
           ++n;
@@ -471,7 +488,7 @@ class Recombiner {
         Vector3d step = 0.5 * (mean / n - p);
         step -= step.dot(unit) * unit;
         const Vector3d to = tree_.closest_point(p + step, &normal);
-        std::vector<Vector3d> before;
+        before.clear();
         for (auto f : star) before.push_back(area_normal(f));
         coarse_.point(v) = K::Point_3(to.x(), to.y(), to.z());
         bool keep = true;
@@ -506,26 +523,13 @@ class Recombiner {
   template <class Near>
   bool star_crosses_nothing(const std::vector<Coarse::Face_index>& star,
                             const Eigen::AlignedBox3d& box, Near&& near) const {
-    PolygonSoup soup;
-    std::unordered_map<uint32_t, int32_t> index;
-    const auto id = [&](Coarse::Vertex_index w) {
-      const auto [at, added] = index.emplace(uint32_t(w.idx()), int32_t(soup.points.size()));
-      if (added) soup.points.push_back(point(w));
-      return at->second;
-    };
-    const auto add = [&](Coarse::Face_index f) {
-      std::vector<int32_t> face;
-      for (auto w : CGAL::vertices_around_face(coarse_.halfedge(f), coarse_)) face.push_back(id(w));
-      soup.faces.push_back(std::move(face));
-    };
-    for (auto f : star) add(f);
+    LocalSoup local{*this, {}, {}};
+    for (auto f : star) local.add(f);
     near(box, [&](Coarse::Face_index f) {
       if (coarse_.is_removed(f) || std::find(star.begin(), star.end(), f) != star.end()) return;
-      add(f);
+      local.add(f);
     });
-    for (const auto& [a, b] : mesh::self_intersecting_pairs(soup))
-      if (size_t(a) < star.size()) return false;
-    return true;
+    return !local.crosses(star.size());
   }
 
   // A conditioned surface can hold flat folds: the two triangles of an edge folded onto each
