@@ -1161,6 +1161,7 @@ Result run_in_arena(const PolygonSoup& surface, const Options& options,
   s.vertices_out = int64_t(out.points.size());
   s.faces_out = int64_t(out.faces.size());
   s.mean_edge_length = mean_edge_length(out);
+  result.soup = std::move(out);
   s.seconds = since(start);
   cpu_mark("topology+distance+output");
   std::string cpu_text;

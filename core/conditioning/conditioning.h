@@ -94,6 +94,7 @@ struct Stats {
 
 struct Result {
   TriMesh mesh;  // closed, 2-manifold, genus 0, oriented as the input
+  PolygonSoup soup;  // the same surface as a soup: mesh::to_soup(mesh), without the conversion
   Stats stats;
 };
 

@@ -240,7 +240,7 @@ nlohmann::json run_conditioning(State& s, const StageContext& ctx, Artifact& art
   auto r = conditioning::run(*s.mesh, o, ctx);
   s.target_edge_length = r.stats.target_edge_length;
   s.conditioned = std::move(r.mesh);
-  s.mesh = std::make_shared<PolygonSoup>(mesh::to_soup(s.conditioned));
+  s.mesh = std::make_shared<PolygonSoup>(std::move(r.soup));
   s.conditioned_soup = s.mesh;
   artifact.kind = Artifact::Kind::kMesh;
   artifact.mesh = s.mesh;
