@@ -224,7 +224,7 @@ nlohmann::json run_case(const std::string& name, const std::filesystem::path& da
 }  // namespace
 
 int main(int argc, char** argv) {
-  angiomesh::tune_allocator(argv);  // may exec once more: first, before any thread starts
+  angiomesh::tune_allocator();  // first, before any thread starts
   CLI::App app{"angiomesh-bench: stage timings, memory and quality on one benchmark case"};
   std::string name = "phantom:paper-scale", out, until;
   std::string data = "../shared/data";

@@ -24,7 +24,7 @@ int exit_code_for(const angiomesh::Error& e) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  angiomesh::tune_allocator(argv);  // may exec once more: first, before any thread starts
+  angiomesh::tune_allocator();  // first, before any thread starts
   CLI::App app{"angiomesh: quad-dominant surface meshes of vessel trees from angiograms"};
   app.require_subcommand(1);
   app.set_version_flag("--version", "angiomesh 0.1.0");

@@ -14,6 +14,13 @@ find_package(ZLIB REQUIRED)
 find_package(ITK 5.2 REQUIRED COMPONENTS
   ITKCommon ITKIOImageBase ITKIONIFTI ITKIONRRD ITKIOMeta ITKIOVTK ITKIOGDCM ITKGDCM ITKFastMarching)
 find_package(SQLite3 REQUIRED)
+# gperftools' tcmalloc (libgoogle-perftools-dev), the entry points' allocator (core/util/allocator.h).
+find_library(TCMALLOC_MINIMAL_LIBRARY NAMES tcmalloc_minimal REQUIRED)
+find_path(GPERFTOOLS_INCLUDE_DIR gperftools/malloc_extension.h REQUIRED)
+add_library(gperftools::tcmalloc_minimal UNKNOWN IMPORTED)
+set_target_properties(gperftools::tcmalloc_minimal PROPERTIES
+  IMPORTED_LOCATION ${TCMALLOC_MINIMAL_LIBRARY}
+  INTERFACE_INCLUDE_DIRECTORIES ${GPERFTOOLS_INCLUDE_DIR})
 if(ANGIOMESH_BUILD_SERVER)
   find_package(Protobuf CONFIG QUIET)
   if(NOT Protobuf_FOUND)

@@ -12,6 +12,6 @@ target_link_libraries(angiomesh_server_lib
 angiomesh_target(angiomesh_server_lib)
 
 add_executable(angiomesh-server main.cpp)
-target_link_libraries(angiomesh-server PRIVATE angiomesh_server_lib CLI11::CLI11
-  gRPC::grpc++_reflection)
+target_link_libraries(angiomesh-server PRIVATE angiomesh_server_lib angiomesh::allocator
+  CLI11::CLI11 gRPC::grpc++_reflection)
 angiomesh_target(angiomesh-server)

@@ -78,7 +78,7 @@ struct Flags {
 }  // namespace
 
 int main(int argc, char** argv) {
-  angiomesh::tune_allocator(argv);  // may exec once more: first, before any thread starts
+  angiomesh::tune_allocator();  // first, before any thread starts
   CLI::App app{"angiomesh-server: the angiomesh meshing service (gRPC, durable job queue)"};
   Flags f;
   app.set_config("--config", "", "Config file (TOML/INI: key = value, same names as the flags)");

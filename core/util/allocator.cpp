@@ -1,21 +1,45 @@
 // angiomesh::tune_allocator (core/util/allocator.h).
 #include "angiomesh/util/allocator.h"
 
+#include <gperftools/malloc_extension.h>
+#include <sys/mman.h>
+
+#include <cstdint>
 #include <cstdlib>
-#include <unistd.h>
 
 namespace angiomesh {
+namespace {
 
-void tune_allocator(char** argv) {
-  if (std::getenv("GLIBC_TUNABLES") != nullptr || std::getenv("ANGIOMESH_DEFAULT_MALLOC") != nullptr)
-    return;
-  if (setenv("GLIBC_TUNABLES",
-             "glibc.malloc.hugetlb=1:glibc.malloc.mmap_threshold=33554432:"
-             "glibc.malloc.trim_threshold=1073741824",
-             0) != 0)
-    return;
-  execv("/proc/self/exe", argv);
-  unsetenv("GLIBC_TUNABLES");  // exec failed: go on with the defaults, and say nothing to children
+// tcmalloc's own system allocator, each region it returns advised for huge pages before anything
+// touches it (the whole 2 MiB pages inside it).
+class HugePageSystemAllocator final : public SysAllocator {
+ public:
+  explicit HugePageSystemAllocator(SysAllocator* next) : next_(next) {}
+
+  void* Alloc(size_t size, size_t* actual_size, size_t alignment) override {
+    void* p = next_->Alloc(size, actual_size, alignment);
+    if (p == nullptr) return nullptr;
+    constexpr uintptr_t kHuge = uintptr_t{2} << 20;
+    const size_t bytes = actual_size != nullptr ? *actual_size : size;
+    const uintptr_t begin = (reinterpret_cast<uintptr_t>(p) + kHuge - 1) & ~(kHuge - 1);
+    const uintptr_t end = (reinterpret_cast<uintptr_t>(p) + bytes) & ~(kHuge - 1);
+    if (end > begin) madvise(reinterpret_cast<void*>(begin), end - begin, MADV_HUGEPAGE);
+    return p;
+  }
+
+ private:
+  SysAllocator* next_;
+};
+
+}  // namespace
+
+void tune_allocator() {
+  if (std::getenv("ANGIOMESH_DEFAULT_MALLOC") != nullptr) return;
+  MallocExtension* tcmalloc = MallocExtension::instance();
+  SysAllocator* own = tcmalloc->GetSystemAllocator();
+  if (own == nullptr) return;  // not tcmalloc (its default extension has no system allocator)
+  static HugePageSystemAllocator huge(own);
+  tcmalloc->SetSystemAllocator(&huge);
 }
 
 }  // namespace angiomesh
