@@ -28,10 +28,13 @@ int main(int argc, char** argv) {
   CLI::App app{"angiomesh: quad-dominant surface meshes of vessel trees from angiograms"};
   app.require_subcommand(1);
   app.set_version_flag("--version", "angiomesh 0.1.0");
-  bool verbose = false;
-  app.add_flag("-v,--verbose", verbose, "Log debug messages to stderr");
+  int verbose = 0;
+  app.add_flag("-v,--verbose", verbose,
+               "Log debug messages to stderr (-vv: trace messages too, e.g. each repair step)");
   app.parse_complete_callback([&] {
-    spdlog::set_level(verbose ? spdlog::level::debug : spdlog::level::warn);
+    spdlog::set_level(verbose >= 2   ? spdlog::level::trace
+                      : verbose == 1 ? spdlog::level::debug
+                                     : spdlog::level::warn);
   });
 
   angiomesh::cli::add_volume_commands(app);

@@ -126,6 +126,28 @@ TEST(PipelineOnCarotid, ClosingTheNotchLetsMiqMeshEveryJunction) {
               "%.2f°\n", result.mesh->faces.size(), whole.quad_ratio, whole.angle_deviation_mean);
 }
 
+// AVM.nii.gz at 3 × the voxel size: the remeshing leaves folds that the repair collapses, and
+// a vertex kept by one fold's collapse was collapsed away by the next fold's; the re-test then
+// circulated around the removed vertex for ever (seen in session 12: no end after 12 minutes).
+// The stage has to finish, with a valid surface whichever attempt it keeps.
+TEST(PipelineOnAvm, ConditioningAtACoarseTargetFinishesWithAValidSurface) {
+  ANGIOMESH_REQUIRE_SHARED_DATA(data);
+  pipeline::Params params;
+  pipeline::apply(params, "target_edge_length", "2.0938");
+  const auto result =
+      pipeline::run({data / "prism-avm-ctdsa/AVM.nii.gz", nullptr}, params, {.until = "conditioning"});
+  ASSERT_EQ(result.last_stage, "conditioning");
+  const auto& stats = result.stages.back().stats;
+  EXPECT_GT(stats["repair_pairs"].get<int64_t>(), 0) << "the repair path was not exercised";
+  const auto r = mesh::report(*result.mesh, nullptr, {.self_intersections = false});
+  EXPECT_TRUE(r.closed && r.manifold && r.oriented);
+  EXPECT_EQ(r.components, 1);
+  EXPECT_EQ(r.genus, 0);
+  std::printf("AVM.nii.gz at 2.09 mm: kept \"%s\", %zu faces, %d repair steps\n",
+              stats["fallback"].get<std::string>().c_str(), result.mesh->faces.size(),
+              stats["repair_iterations"].get<int>());
+}
+
 INSTANTIATE_TEST_SUITE_P(Shared, PipelineOnRealData,
                          ::testing::Values("vmtk-aorta-mra/aorta-surface-open-ends.stl",
                                            "vmtk-aorta-mra/aorta.mha",

@@ -312,12 +312,16 @@ Repair repair_self_intersections(SurfaceMesh& sm, std::vector<FacePair> pairs, d
   // Tests again the faces around `seeds` and every face whose box meets one of theirs.
   auto recheck = [&](const std::vector<Vertex>& seeds) {
     moved_boxes.clear();
-    for (Vertex v : seeds)
+    for (Vertex v : seeds) {
+      // A survivor of one fold's collapse can be collapsed away by the next fold's: its halfedge
+      // is gone, and circulating around it would never end.
+      if (sm.is_removed(v)) continue;
       for (auto f : CGAL::faces_around_target(sm.halfedge(v), sm))
         if (f != SurfaceMesh::null_face() && !face_flag[size_t(f)]) {
           face_flag[size_t(f)] = 1;
           moved_boxes.push_back(face_box(f));
         }
+    }
     // Only faces in a grid cell that a moved box overlaps can meet one: two boxes that meet share
     // a point, and its cell is overlapped by both. This sorts a few thousand boxes per step for
     // CGAL's box test instead of all ~300k; the faces found are the same. Cells (of the largest
