@@ -1,10 +1,10 @@
 // angiomesh::tune_allocator (core/util/allocator.h).
 #include "angiomesh/util/allocator.h"
 
-#include <gperftools/malloc_extension.h>
-#include <sys/mman.h>
+#include "angiomesh/util/huge_pages.h"
 
-#include <cstdint>
+#include <gperftools/malloc_extension.h>
+
 #include <cstdlib>
 
 namespace angiomesh {
@@ -18,12 +18,7 @@ class HugePageSystemAllocator final : public SysAllocator {
 
   void* Alloc(size_t size, size_t* actual_size, size_t alignment) override {
     void* p = next_->Alloc(size, actual_size, alignment);
-    if (p == nullptr) return nullptr;
-    constexpr uintptr_t kHuge = uintptr_t{2} << 20;
-    const size_t bytes = actual_size != nullptr ? *actual_size : size;
-    const uintptr_t begin = (reinterpret_cast<uintptr_t>(p) + kHuge - 1) & ~(kHuge - 1);
-    const uintptr_t end = (reinterpret_cast<uintptr_t>(p) + bytes) & ~(kHuge - 1);
-    if (end > begin) madvise(reinterpret_cast<void*>(begin), end - begin, MADV_HUGEPAGE);
+    if (p != nullptr) advise_huge_pages(p, actual_size != nullptr ? *actual_size : size);
     return p;
   }
 
