@@ -154,8 +154,8 @@ INSTANTIATE_TEST_SUITE_P(Shared, PipelineOnRealData,
                                            "vtk-carotid-pcmra/carotid.vtk",
                                            "simvascular-demo-aorta/demo_model.vtp",
                                            "prism-avm-ctdsa/AVM.nii.gz"),
-                         [](const auto& info) {
-                           std::string name = info.param;
+                         [](const auto& param_info) {
+                           std::string name = param_info.param;
                            name = name.substr(name.find('/') + 1);
                            for (char& c : name)
                              if (!std::isalnum(static_cast<unsigned char>(c))) c = '_';

@@ -578,7 +578,12 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
       irregular += jm.stats.irregular_vertices;
     }
     const auto patch_id = int32_t(s.miq_patches.size());
-    s.miq_patches.push_back({patch.segments, patch.interfaces, nullptr, jm.stats.collapses > 0});
+    s.miq_patches.push_back({.segments = patch.segments,
+                             .interfaces = patch.interfaces,
+                             .patch = nullptr,
+                             .collapsed = jm.stats.collapses > 0,
+                             .fallbacks = 0,
+                             .crossed_at = {}});
     meshed_patch.emplace_back(i, patch_id);
     faces += int64_t(jm.mesh.n_faces());
     quads += jm.stats.quads;
