@@ -27,6 +27,7 @@ function(angiomesh_test name)
 endfunction()
 
 angiomesh_test(util_test)
+angiomesh_test(allocator_test LIBS angiomesh::allocator)
 angiomesh_test(volume_test)
 angiomesh_test(volume_data_test LABELS data)
 angiomesh_test(mesh_test)

@@ -21,6 +21,8 @@
 // hugetlb=1, mmap_threshold 32 MiB and trim_threshold 1 GiB, set by re-executing the program.)
 //
 // ANGIOMESH_DEFAULT_MALLOC (set to anything) leaves tcmalloc as it is, without huge pages.
+// tests/allocator_test links it the same way and checks both (malloc is tcmalloc; a fresh 96 MiB
+// block lies on huge pages after tune_allocator, and on none without it).
 namespace angiomesh {
 
 // Call first thing in main(), before any thread starts.
