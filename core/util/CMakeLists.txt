@@ -3,7 +3,8 @@ angiomesh_module(util
   DEPS Eigen3::Eigen spdlog::spdlog nlohmann_json::nlohmann_json Threads::Threads)
 
 # Only the entry points (angiomesh, angiomesh-server, angiomesh-bench) link it: it brings tcmalloc
-# in as the process's malloc. The libraries and tests stay on glibc's.
+# in as the process's malloc (and tests/allocator_test, which checks it). The libraries and the
+# other tests stay on glibc's.
 angiomesh_module(allocator
   SOURCES allocator.cpp
   DEPS gperftools::tcmalloc_minimal)

@@ -1,7 +1,7 @@
 #pragma once
 // The entry points' allocator: gperftools' tcmalloc (linked into angiomesh, angiomesh-server and
-// angiomesh-bench through angiomesh::allocator; the libraries and tests keep glibc's), with the
-// memory it takes from the kernel on transparent huge pages.
+// angiomesh-bench through angiomesh::allocator; the libraries and the other tests keep glibc's),
+// with the memory it takes from the kernel on transparent huge pages.
 //
 // Why: the stages allocate and free millions of small blocks (CGAL's remeshing keeps its short
 // and long edges in boost bimaps, a tree node per edge; OpenMesh and the segmentation build
