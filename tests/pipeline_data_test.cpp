@@ -134,8 +134,8 @@ TEST(PipelineOnAvm, ConditioningAtACoarseTargetFinishesWithAValidSurface) {
   ANGIOMESH_REQUIRE_SHARED_DATA(data);
   pipeline::Params params;
   pipeline::apply(params, "target_edge_length", "2.0938");
-  const auto result =
-      pipeline::run({data / "prism-avm-ctdsa/AVM.nii.gz", nullptr}, params, {.until = "conditioning"});
+  const auto result = pipeline::run({data / "prism-avm-ctdsa/AVM.nii.gz", nullptr}, params,
+                                    {.until = "conditioning"});
   ASSERT_EQ(result.last_stage, "conditioning");
   const auto& stats = result.stages.back().stats;
   EXPECT_GT(stats["repair_pairs"].get<int64_t>(), 0) << "the repair path was not exercised";
