@@ -416,6 +416,48 @@ TEST(MeshReport, FocusedSelfIntersectionPairsAreTheWholeTestsPairsWithAFocusFace
   }
 }
 
+// crosses_any (the recombination's local test) answers as the whole test's pairs do: whether a
+// pair has one of the first `own` triangles. On windows of a triangulated tangle (shared corners,
+// repeated and coplanar faces), for several `own`, and on degenerate triangles, which it leaves
+// out as the report does.
+TEST(MeshReport, CrossesAnyAgreesWithTheSelfIntersectionPairs) {
+  PolygonSoup sphere = icosphere(3);  // jittered: a few crossings among many near misses
+  std::mt19937 rng(12);
+  std::normal_distribution<double> g(0, 0.05);
+  for (auto& p : sphere.points) p += Eigen::Vector3d(g(rng), g(rng), g(rng));
+  int agreed_true = 0, agreed_false = 0;
+  for (const PolygonSoup& whole : {tangle(400, 150, 5), sphere}) {
+    PolygonSoup tris;  // triangles only: quads fan-split as the report splits them
+    tris.points = whole.points;
+    for (const auto& f : whole.faces)
+      for (size_t k = 1; k + 1 < f.size(); ++k) tris.faces.push_back({f[0], f[k], f[k + 1]});
+    for (size_t start = 0; start + 12 <= tris.faces.size(); start += 9) {
+      PolygonSoup window;  // 12 consecutive triangles over the whole point pool
+      window.points = tris.points;
+      window.faces.assign(tris.faces.begin() + long(start), tris.faces.begin() + long(start) + 12);
+      std::vector<std::array<int32_t, 3>> triangles;
+      for (const auto& f : window.faces) triangles.push_back({f[0], f[1], f[2]});
+      const auto pairs = self_intersecting_pairs(window);
+      for (const size_t own : {size_t(1), size_t(4), size_t(12)}) {
+        bool expected = false;
+        for (const auto& [a, b] : pairs) expected = expected || size_t(a) < own;
+        EXPECT_EQ(crosses_any(window.points, triangles, own), expected)
+            << "window at " << start << ", own " << own;
+        (expected ? agreed_true : agreed_false) += 1;
+      }
+    }
+  }
+  EXPECT_GT(agreed_true, 10) << "both answers are exercised";
+  EXPECT_GT(agreed_false, 10);
+  // A triangle with a repeated corner or collinear corners crosses nothing.
+  const std::vector<Eigen::Vector3d> points{{0, 0, 0},    {2, 0, 0},   {0, 2, 0},
+                                            {1, 0.5, -1}, {1, 0.5, 1}, {2, 1, 3}};
+  EXPECT_TRUE(crosses_any(points, {{0, 1, 2}, {5, 3, 4}}, 1)) << "the segment 3-4 pierces it";
+  EXPECT_FALSE(crosses_any(points, {{0, 1, 2}, {3, 4, 4}}, 1)) << "a repeated corner";
+  EXPECT_FALSE(crosses_any(points, {{3, 4, 4}, {0, 1, 2}}, 1));
+  EXPECT_FALSE(crosses_any(points, {{0, 1, 2}, {5, 3, 4}}, 0)) << "no own triangle";
+}
+
 TEST(MeshReport, SelfIntersectionCountIsDeterministicOnALargeMesh) {
   // 20k jittered triangles (edges ~0.03): hundreds of crossing pairs, found by parallel tasks.
   PolygonSoup s = icosphere(5);

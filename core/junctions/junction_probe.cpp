@@ -317,7 +317,9 @@ int main(int argc, char** argv) {
                   r.stats.min_scaled_jacobian, r.stats.hausdorff, (long long)r.stats.attempts,
                   r.stats.seconds, r.failure.empty() ? "ok" : ("FAIL: " + r.failure).c_str());
       if (!write.empty())
-        mesh::write(mesh::to_soup(r.mesh), write + "/quads-" + segs + ".ply");
+        mesh::write(mesh::to_soup(r.mesh),  // by the first segment: a nidus lists 90
+                    write + "/quads-" +
+                        std::to_string(p.segments.empty() ? 0 : p.segments.front()) + ".ply");
       continue;
     }
     const auto field = junctions::cross_field(p.mesh);

@@ -144,6 +144,8 @@ class Recombiner {
       polylines_.emplace_back(std::move(points));
     }
   }
+  Recombiner(const Recombiner&) = delete;  // local_ refers to this object
+  Recombiner& operator=(const Recombiner&) = delete;
 
   JunctionMesh run() {
     const auto t0 = std::chrono::steady_clock::now();
@@ -254,30 +256,43 @@ class Recombiner {
     return box;
   }
 
-  // A few coarse triangles as a soup for the mesh report's exact crossing test, coarse vertices
-  // shared by index (triangles that meet at a corner or an edge touch, they do not cross).
+  // A few coarse triangles for the mesh report's exact crossing test (mesh::crosses_any), coarse
+  // vertices shared by index (triangles that meet at a corner or an edge touch, they do not
+  // cross). One is kept for all tests: clear() resets only the vertices it numbered.
   struct LocalSoup {
     const Recombiner& r;
-    PolygonSoup soup;
-    std::unordered_map<uint32_t, int32_t> index;
+    std::vector<Eigen::Vector3d> points;
+    std::vector<std::array<int32_t, 3>> triangles;
+    std::vector<int32_t> index;      // coarse vertex → point, −1 when not in
+    std::vector<uint32_t> numbered;  // the coarse vertices with an index
+    explicit LocalSoup(const Recombiner& recombiner) : r(recombiner) {}
+    void clear() {
+      for (const uint32_t v : numbered) index[v] = -1;
+      numbered.clear();
+      points.clear();
+      triangles.clear();
+    }
     int32_t id(Coarse::Vertex_index v) {
-      const auto [at, added] = index.emplace(uint32_t(v.idx()), int32_t(soup.points.size()));
-      if (added) soup.points.push_back(r.point(v));
-      return at->second;
+      if (index.size() <= v.idx()) index.resize(r.coarse_.number_of_vertices() + v.idx() + 1, -1);
+      int32_t& at = index[v.idx()];
+      if (at < 0) {
+        at = int32_t(points.size());
+        points.push_back(r.point(v));
+        numbered.push_back(uint32_t(v.idx()));
+      }
+      return at;
     }
     void add(Coarse::Face_index f) {
-      std::vector<int32_t> face;
+      std::array<int32_t, 3> t{};
+      size_t k = 0;
       for (auto v : CGAL::vertices_around_face(r.coarse_.halfedge(f), r.coarse_))
-        face.push_back(id(v));
-      soup.faces.push_back(std::move(face));
+        if (k < 3) t[k++] = id(v);
+      triangles.push_back(t);
     }
-    // Whether one of the first `own` faces crosses another face.
-    bool crosses(size_t own) const {
-      for (const auto& [a, b] : mesh::self_intersecting_pairs(soup))
-        if (size_t(a) < own) return true;
-      return false;
-    }
+    // Whether one of the first `own` triangles crosses another.
+    bool crosses(size_t own) const { return mesh::crosses_any(points, triangles, own); }
   };
+  mutable LocalSoup local_{*this};  // decimate()'s tests, one at a time
 
   // Whether collapsing pq's source p into its target q (which stays where it is) keeps the
   // triangles that p's others become turned by less than acos(min_turn) (0: the same way), with
@@ -288,7 +303,8 @@ class Recombiner {
   bool collapse_keeps_apart(Halfedge pq, double min_turn, double longest2, Near&& near) const {
     const auto p = coarse_.source(pq), q = coarse_.target(pq);
     const auto gone0 = coarse_.face(pq), gone1 = coarse_.face(coarse_.opposite(pq));
-    LocalSoup local{*this, {}, {}};
+    LocalSoup& local = local_;
+    local.clear();
     Eigen::AlignedBox3d box;
     std::vector<Coarse::Face_index> star;
     for (auto f : CGAL::faces_around_target(coarse_.opposite(pq), coarse_)) {
@@ -296,20 +312,20 @@ class Recombiner {
       star.push_back(f);
       if (f == gone0 || f == gone1) continue;
       std::array<Vector3d, 3> c;
-      std::vector<int32_t> face;
-      int k = 0;
+      std::array<int32_t, 3> face{};
+      size_t k = 0;
       for (auto v : CGAL::vertices_around_face(coarse_.halfedge(f), coarse_)) {
         const auto w = v == p ? q : v;
-        c[size_t(k++)] = point(w);
-        face.push_back(local.id(w));
+        c[k] = point(w);
+        face[k++] = local.id(w);
         if (v != p && (point(v) - point(q)).squaredNorm() > longest2) return false;
       }
       const Vector3d before = area_normal(f), after = (c[1] - c[0]).cross(c[2] - c[0]);
       if (!(after.dot(before) > min_turn * after.norm() * before.norm())) return false;
       for (const auto& x : c) box.extend(x);
-      local.soup.faces.push_back(std::move(face));
+      local.triangles.push_back(face);
     }
-    const size_t moved = local.soup.faces.size();
+    const size_t moved = local.triangles.size();
     near(box, [&](Coarse::Face_index f) {
       if (coarse_.is_removed(f) || std::find(star.begin(), star.end(), f) != star.end()) return;
       local.add(f);
@@ -331,10 +347,33 @@ class Recombiner {
   void decimate() {
     const double shortest = kShortest * length_, longest2 = std::pow(kLongest * length_, 2);
     const double min_turn = std::cos(kMaxTurn);
-    // Triangles by cell of a grid (cells length_ wide; a triangle in every cell its box meets);
-    // entries go stale as triangles change and are checked against the current box.
+    // Triangles by cell of a grid (cells length_ wide; a triangle in every cell its current box
+    // meets). A triangle that changes leaves the cells of its old box first, and a removed one
+    // leaves the grid: stale entries made the cell lists grow with every relaxation move, and
+    // scanning them took 14 % of the nidus's recombination.
     std::vector<Eigen::AlignedBox3d> boxes(coarse_.number_of_faces());
-    std::unordered_map<int64_t, std::vector<uint32_t>> grid;
+    std::vector<char> filed(coarse_.number_of_faces(), 0);
+    // Each entry carries its triangle's box in floats rounded outwards, so a scan reads its cell
+    // list in order; only an entry whose float box meets the query is tested against the exact
+    // box (the boxes array is far larger than the caches).
+    struct Filed {
+      uint32_t face;
+      std::array<float, 6> box;  // lo xyz, hi xyz
+    };
+    const auto outwards = [](const Eigen::AlignedBox3d& b) {
+      std::array<float, 6> r{};
+      for (int a = 0; a < 3; ++a) {
+        r[size_t(a)] = float(b.min()[a]);
+        if (double(r[size_t(a)]) > b.min()[a])
+          r[size_t(a)] = std::nextafter(r[size_t(a)], -std::numeric_limits<float>::infinity());
+        r[size_t(a) + 3] = float(b.max()[a]);
+        if (double(r[size_t(a) + 3]) < b.max()[a])
+          r[size_t(a) + 3] =
+              std::nextafter(r[size_t(a) + 3], std::numeric_limits<float>::infinity());
+      }
+      return r;
+    };
+    std::unordered_map<int64_t, std::vector<Filed>> grid;
     const auto cells = [&](const Eigen::AlignedBox3d& box, auto&& visit) {
       const Eigen::Array3i lo = (box.min().array() / length_).floor().cast<int>();
       const Eigen::Array3i hi = (box.max().array() / length_).floor().cast<int>();
@@ -343,9 +382,24 @@ class Recombiner {
           for (int z = lo.z(); z <= hi.z(); ++z)
             visit((int64_t(x) * 73856093) ^ (int64_t(y) * 19349663) ^ (int64_t(z) * 83492791));
     };
+    const auto unfile = [&](Coarse::Face_index f) {
+      if (!filed[f.idx()]) return;
+      filed[f.idx()] = 0;
+      cells(boxes[f.idx()], [&](int64_t key) {
+        auto& list = grid[key];  // hash collisions share a list: f is in it once per key visit
+        const auto at = std::find_if(list.begin(), list.end(),
+                                     [&](const Filed& e) { return e.face == uint32_t(f.idx()); });
+        if (at == list.end()) return;
+        *at = list.back();
+        list.pop_back();
+      });
+    };
     const auto file = [&](Coarse::Face_index f) {
+      unfile(f);
       boxes[f.idx()] = box_of(f);
-      cells(boxes[f.idx()], [&](int64_t key) { grid[key].push_back(uint32_t(f.idx())); });
+      const Filed entry{uint32_t(f.idx()), outwards(boxes[f.idx()])};
+      cells(boxes[f.idx()], [&](int64_t key) { grid[key].push_back(entry); });
+      filed[f.idx()] = 1;
     };
     for (auto f : coarse_.faces()) file(f);
     std::vector<uint32_t> stamp(coarse_.number_of_faces(), 0);
@@ -354,14 +408,21 @@ class Recombiner {
     // take(f) for each triangle whose box may meet `box`, once.
     const auto near = [&](const Eigen::AlignedBox3d& box, auto&& take) {
       ++search;
+      const std::array<float, 6> q = outwards(box);
       cells(box, [&](int64_t key) {
         const auto it = grid.find(key);
         if (it == grid.end()) return;
-        for (const uint32_t i : it->second)
+        for (const Filed& e : it->second) {
+          const auto& b = e.box;
+          if (b[0] > q[3] || b[1] > q[4] || b[2] > q[5] || b[3] < q[0] || b[4] < q[1] ||
+              b[5] < q[2])
+            continue;  // the float boxes hold the exact ones: these cannot meet
+          const uint32_t i = e.face;
           if (stamp[i] != search && boxes[i].intersects(box)) {
             stamp[i] = search;  // filed in several cells
             take(Coarse::Face_index(i));
           }
+        }
       });
     };
     // Whether p → q (p removed, q kept where it is) passes every test but the link condition.
@@ -394,6 +455,8 @@ class Recombiner {
       if (best == Halfedge()) continue;
       const auto q = coarse_.target(best);
       const auto keep = coarse_.point(q);
+      for (const auto h : {best, coarse_.opposite(best)})  // the edge's triangles go
+        if (!coarse_.is_border(h)) unfile(coarse_.face(h));
       // collapse_edge removes the source of the edge's own halfedge: point the kept one at q.
       const auto kept = CGAL::Euler::collapse_edge(e, coarse_);
       coarse_.point(kept) = keep;
@@ -523,7 +586,8 @@ class Recombiner {
   template <class Near>
   bool star_crosses_nothing(const std::vector<Coarse::Face_index>& star,
                             const Eigen::AlignedBox3d& box, Near&& near) const {
-    LocalSoup local{*this, {}, {}};
+    LocalSoup& local = local_;
+    local.clear();
     for (auto f : star) local.add(f);
     near(box, [&](Coarse::Face_index f) {
       if (coarse_.is_removed(f) || std::find(star.begin(), star.end(), f) != star.end()) return;

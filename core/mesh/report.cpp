@@ -233,6 +233,23 @@ class Topology {
   std::vector<int32_t> loop_root_;   // boundary edges: representative of their loop
 };
 
+constexpr double kDegenerateArea = 1e-12;  // a face below it is degenerate
+
+// Half the sum of p × q over the face's edges (its area vector); the longest squared edge too.
+template <class Face>
+Eigen::Vector3d vector_area(const std::vector<Eigen::Vector3d>& points, const Face& f,
+                            double* longest) {
+  Eigen::Vector3d area_vector = Eigen::Vector3d::Zero();
+  const size_t n = f.size();
+  for (size_t k = 0; k < n; ++k) {
+    const Eigen::Vector3d& p = points[size_t(f[k])];
+    const Eigen::Vector3d& q = points[size_t(f[(k + 1) % n])];
+    area_vector += p.cross(q);
+    if (longest) *longest = std::max(*longest, (q - p).squaredNorm());
+  }
+  return 0.5 * area_vector;
+}
+
 // Per-face measures; degenerate faces marked for the self-intersection test.
 void measure_faces(const PolygonSoup& soup, Report& r, std::vector<char>& degenerate) {
   degenerate.assign(soup.faces.size(), 0);
@@ -242,17 +259,10 @@ void measure_faces(const PolygonSoup& soup, Report& r, std::vector<char>& degene
     const auto& f = soup.faces[fi];
     const size_t n = f.size();
     ++r.faces_by_size[static_cast<int>(n)];
-    Eigen::Vector3d area_vector = Eigen::Vector3d::Zero();
     double longest = 0;
-    for (size_t k = 0; k < n; ++k) {
-      const Eigen::Vector3d& p = soup.points[f[k]];
-      const Eigen::Vector3d& q = soup.points[f[(k + 1) % n]];
-      area_vector += p.cross(q);
-      longest = std::max(longest, (q - p).squaredNorm());
-    }
-    area_vector *= 0.5;
+    const Eigen::Vector3d area_vector = vector_area(soup.points, f, &longest);
     const double area = area_vector.norm();
-    if (detail::has_repeated_vertex(f) || area < 1e-12) {
+    if (detail::has_repeated_vertex(f) || area < kDegenerateArea) {
       degenerate[fi] = 1;
       ++r.degenerate_faces;
     } else {
@@ -383,6 +393,19 @@ std::vector<std::pair<int32_t, int32_t>> self_intersecting_pairs(const PolygonSo
   auto pairs = detail::self_intersecting_pairs(part, degenerate, &part_focus);
   for (auto& [a, b] : pairs) a = whole[size_t(a)], b = whole[size_t(b)];  // whole is ascending
   return pairs;
+}
+
+bool crosses_any(const std::vector<Eigen::Vector3d>& points,
+                 const std::vector<std::array<int32_t, 3>>& triangles, size_t own) {
+  // Degenerate as measure_faces marks them for the report's count (the same arithmetic).
+  thread_local std::vector<char> degenerate;
+  degenerate.resize(triangles.size());
+  for (size_t i = 0; i < triangles.size(); ++i) {
+    const auto& t = triangles[i];
+    degenerate[i] = t[0] == t[1] || t[1] == t[2] || t[0] == t[2] ||
+                    vector_area(points, t, nullptr).norm() < kDegenerateArea;
+  }
+  return detail::crosses_any(points, triangles, degenerate, own);
 }
 
 Report report(const PolygonSoup& soup, const PolygonSoup* reference, const ReportOptions& options) {

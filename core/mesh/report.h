@@ -87,6 +87,14 @@ std::vector<std::pair<int32_t, int32_t>> self_intersecting_pairs(const PolygonSo
 // otherwise): after part of a mesh changed, the pairs among the unchanged faces stand.
 std::vector<std::pair<int32_t, int32_t>> self_intersecting_pairs(const PolygonSoup& soup,
                                                                  const std::vector<char>& focus);
+// Whether one of the first `own` triangles crosses another of `triangles` (corner indices into
+// `points`): the same exact test as self_intersecting_pairs (degenerate triangles left out;
+// triangles sharing corners count only where they overlap beyond what they share), for the many
+// small local soups of a mesh being changed (junctions/recombine.cpp tests every collapse, flip
+// and move so): no face measures, no grid, no threads, and it stops at the first crossing.
+// Indices are not validated (the caller builds them).
+bool crosses_any(const std::vector<Eigen::Vector3d>& points,
+                 const std::vector<std::array<int32_t, 3>>& triangles, size_t own);
 
 // Distances between two surfaces through a bounding-volume hierarchy of the other's
 // (fan-triangulated) faces, each search starting from the previous sample's nearest triangle.

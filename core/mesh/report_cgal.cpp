@@ -494,6 +494,34 @@ std::vector<std::pair<int32_t, int32_t>> self_intersecting_pairs(const PolygonSo
   return pairs;
 }
 
+bool crosses_any(const std::vector<Eigen::Vector3d>& points,
+                 const std::vector<std::array<int32_t, 3>>& triangles,
+                 const std::vector<char>& skip, size_t own) {
+  // Called for every tested change of a mesh: the buffers are kept between calls.
+  thread_local std::vector<Point> pts;
+  thread_local std::vector<IndexedTriangle> tris;
+  thread_local std::vector<Box> boxes;
+  pts.clear();
+  for (const auto& q : points) pts.push_back(to_point(q));
+  tris.clear();
+  boxes.clear();
+  for (size_t f = 0; f < triangles.size(); ++f) {  // fan_triangles' rule for a triangle
+    const auto& v = triangles[f];
+    if (skip[f] || CGAL::collinear(pts[size_t(v[0])], pts[size_t(v[1])], pts[size_t(v[2])]))
+      continue;
+    tris.push_back({v, int32_t(f)});
+    boxes.emplace_back();
+    for (const int32_t c : v) boxes.back().extend(points[size_t(c)]);
+  }
+  // In triangle order, so the own ones come first.
+  for (size_t i = 0; i < tris.size() && size_t(tris[i].face) < own; ++i)
+    for (size_t j = 0; j < tris.size(); ++j) {
+      if (j == i || (size_t(tris[j].face) < own && j < i)) continue;
+      if (boxes[i].overlaps(boxes[j]) && intersect(tris[i], tris[j], pts)) return true;
+    }
+  return false;
+}
+
 int64_t count_self_intersections_all_pairs(const PolygonSoup& soup, const std::vector<char>& skip) {
   std::vector<Point> pts;
   pts.reserve(soup.points.size());

@@ -2,6 +2,7 @@
 // Private to core/mesh: the CGAL parts of the mesh report (report_cgal.cpp keeps CGAL's headers).
 #include "angiomesh/mesh/mesh.h"
 
+#include <array>
 #include <cstdint>
 #include <utility>
 #include <vector>
@@ -20,6 +21,12 @@ int64_t count_self_intersections(const PolygonSoup& soup, const std::vector<char
 std::vector<std::pair<int32_t, int32_t>> self_intersecting_pairs(
     const PolygonSoup& soup, const std::vector<char>& skip,
     const std::vector<char>* focus = nullptr);
+
+// Whether a triangle below `own` and another triangle (neither marked in skip) intersect; see
+// mesh::crosses_any.
+bool crosses_any(const std::vector<Eigen::Vector3d>& points,
+                 const std::vector<std::array<int32_t, 3>>& triangles,
+                 const std::vector<char>& skip, size_t own);
 
 // The same count by testing all pairs of triangles (O(F²), no filtering): the reference that
 // count_self_intersections is tested against.
