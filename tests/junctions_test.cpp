@@ -1469,6 +1469,80 @@ TEST(Recombine, LargePatchesKeepTheirInterfaceVerticesAndCrossNothing) {
   }
 }
 
+// The surface beside a patch (RecombineOptions::obstacles: in the pipeline, the other pieces'
+// triangles near it, vessels lying against it) is not crossed by its decimation: here a copy of
+// each tree junction moved inwards by a small fraction of h, which the decimated quads' chords
+// cut through on the convex parts when they do not know of it.
+TEST(Recombine, DecimationCrossesNoObstacle) {
+  const auto& patches = tree_patches();
+  int64_t crossed_without = 0;
+  for (size_t i = 0; i < patches.junctions.size(); ++i) {
+    const TriMesh& m = patches.junctions[i];
+    const double h = mean_edge_length(m);
+    const auto loops = junctions::boundary_loops(m);
+    // The shell: every vertex 0.1 h along its inward (area-weighted) normal.
+    std::vector<Vector3d> normal(m.n_vertices(), Vector3d::Zero());
+    for (auto f : m.faces()) {
+      std::vector<Vector3d> c;
+      for (auto v : m.fv_range(f)) c.push_back(to_eigen_point(m.point(v)));
+      const Vector3d n = (c[1] - c[0]).cross(c[2] - c[0]);
+      for (auto v : m.fv_range(f)) normal[size_t(v.idx())] += n;
+    }
+    auto shell = std::make_shared<std::vector<std::array<Vector3d, 3>>>();
+    PolygonSoup shell_soup;
+    for (auto v : m.vertices())
+      shell_soup.points.push_back(to_eigen_point(m.point(v)) -
+                                  0.1 * h * normal[size_t(v.idx())].normalized());
+    for (auto f : m.faces()) {
+      std::array<Vector3d, 3> t;
+      std::vector<int32_t> face;
+      size_t k = 0;
+      for (auto v : m.fv_range(f)) {
+        t[k++] = shell_soup.points[size_t(v.idx())];
+        face.push_back(v.idx());
+      }
+      shell->push_back(t);
+      shell_soup.faces.push_back(face);
+    }
+    // Pairs between the result and the shell (the shell's points after the result's).
+    const auto crossings = [&](const PolyMesh& quads) {
+      PolygonSoup both = mesh::to_soup(quads);
+      const size_t own = both.faces.size(), base = both.points.size();
+      both.points.insert(both.points.end(), shell_soup.points.begin(), shell_soup.points.end());
+      for (auto face : shell_soup.faces) {
+        for (auto& v : face) v += int32_t(base);
+        both.faces.push_back(face);
+      }
+      std::vector<char> focus(both.faces.size(), 0);
+      std::fill(focus.begin(), focus.begin() + long(own), 1);
+      int64_t n = 0;
+      for (const auto& [a, b] : mesh::self_intersecting_pairs(both, focus))
+        n += (size_t(a) < own) != (size_t(b) < own);
+      return n;
+    };
+    ASSERT_EQ(crossings(mesh::to_polymesh(mesh::to_soup(m))), 0)
+        << "junction " << i << ": the shell lies apart from the patch";
+    junctions::RecombineOptions o;
+    o.target_edge_length = h;
+    o.coarse_max_faces = 0;
+    o.decimate_large = true;
+    const auto without = junctions::recombine_junction(m, loops, o);
+    ASSERT_EQ(without.failure, "") << "junction " << i;
+    crossed_without += crossings(without.mesh);
+    o.obstacles = shell;
+    const auto with = junctions::recombine_junction(m, loops, o);
+    ASSERT_EQ(with.failure, "") << "junction " << i;
+    EXPECT_TRUE(with.stats.collapses) << "junction " << i << ": still decimated";
+    EXPECT_EQ(crossings(with.mesh), 0) << "junction " << i;
+    EXPECT_EQ(mesh::report(mesh::to_soup(with.mesh), nullptr, {true}).self_intersections, 0);
+  }
+  std::printf(
+      "[ junctions ] decimated tree junctions: %lld pairs cross the shell without the "
+      "obstacles, 0 with them\n",
+      (long long)crossed_without);
+  EXPECT_GT(crossed_without, 0) << "without the obstacles the decimation does cut the shell";
+}
+
 // A patch whose coarse attempts all fail (here: a Hausdorff bound none can meet) tries its
 // triangles coarsened by collapses at the same two lengths before its own triangles, unless
 // collapse_fallback is off; the last attempt keeps what it gets.

@@ -22,6 +22,7 @@
 #include <cmath>
 #include <complex>
 #include <limits>
+#include <map>
 #include <numbers>
 #include <queue>
 #include <span>
@@ -289,10 +290,47 @@ class Recombiner {
         if (k < 3) t[k++] = id(v);
       triangles.push_back(t);
     }
+    // Obstacle k (RecombineOptions::obstacles): its corners on the patch's boundary are those
+    // vertices (they touch the patch there, they do not cross it), the others its own points.
+    void add_obstacle(size_t k) {
+      const auto& corners = (*r.options_.obstacles)[k];
+      std::array<int32_t, 3> t{};
+      for (size_t c = 0; c < 3; ++c) {
+        const int32_t v = r.obstacle_corner_[k][c];
+        if (v >= 0) {
+          t[c] = id(Coarse::Vertex_index(uint32_t(v)));
+        } else {
+          t[c] = int32_t(points.size());
+          points.push_back(corners[c]);
+        }
+      }
+      triangles.push_back(t);
+    }
     // Whether one of the first `own` triangles crosses another.
     bool crosses(size_t own) const { return mesh::crosses_any(points, triangles, own); }
   };
   mutable LocalSoup local_{*this};  // decimate()'s tests, one at a time
+  size_t own_faces_ = 0;  // resolve_crossings: the quads, before the obstacles in its soup
+  // Per obstacle corner, the boundary vertex of coarse_ at exactly its position, or −1.
+  std::vector<std::array<int32_t, 3>> obstacle_corner_;
+
+  void locate_obstacle_corners() {
+    obstacle_corner_.clear();
+    if (!options_.obstacles) return;
+    std::map<std::array<double, 3>, int32_t> border;
+    for (auto v : coarse_.vertices())
+      if (CGAL::is_border(v, coarse_)) {
+        const Vector3d p = point(v);
+        border.emplace(std::array<double, 3>{p.x(), p.y(), p.z()}, int32_t(v.idx()));
+      }
+    obstacle_corner_.resize(options_.obstacles->size());
+    for (size_t k = 0; k < obstacle_corner_.size(); ++k)
+      for (size_t c = 0; c < 3; ++c) {
+        const Vector3d& p = (*options_.obstacles)[k][c];
+        const auto it = border.find({p.x(), p.y(), p.z()});
+        obstacle_corner_[k][c] = it == border.end() ? -1 : it->second;
+      }
+  }
 
   // Whether collapsing pq's source p into its target q (which stays where it is) keeps the
   // triangles that p's others become turned by less than acos(min_turn) (0: the same way), with
@@ -326,10 +364,13 @@ class Recombiner {
       local.triangles.push_back(face);
     }
     const size_t moved = local.triangles.size();
-    near(box, [&](Coarse::Face_index f) {
-      if (coarse_.is_removed(f) || std::find(star.begin(), star.end(), f) != star.end()) return;
-      local.add(f);
-    });
+    near(
+        box,
+        [&](Coarse::Face_index f) {
+          if (coarse_.is_removed(f) || std::find(star.begin(), star.end(), f) != star.end()) return;
+          local.add(f);
+        },
+        [&](size_t k) { local.add_obstacle(k); });
     return !local.crosses(moved);
   }
 
@@ -402,11 +443,24 @@ class Recombiner {
       filed[f.idx()] = 1;
     };
     for (auto f : coarse_.faces()) file(f);
-    std::vector<uint32_t> stamp(coarse_.number_of_faces(), 0);
+    // The obstacles go into the same grid, numbered after the patch's triangles; they never move.
+    const size_t own_faces = boxes.size();
+    locate_obstacle_corners();
+    if (options_.obstacles) {
+      boxes.resize(own_faces + options_.obstacles->size());
+      for (size_t k = 0; k < options_.obstacles->size(); ++k) {
+        Eigen::AlignedBox3d& b = boxes[own_faces + k];
+        for (const Vector3d& c : (*options_.obstacles)[k]) b.extend(c);
+        const Filed entry{uint32_t(own_faces + k), outwards(b)};
+        cells(b, [&](int64_t key) { grid[key].push_back(entry); });
+      }
+    }
+    std::vector<uint32_t> stamp(boxes.size(), 0);
     uint32_t search = 0;
 
-    // take(f) for each triangle whose box may meet `box`, once.
-    const auto near = [&](const Eigen::AlignedBox3d& box, auto&& take) {
+    // take(f) for each patch triangle and take_obstacle(k) for each obstacle whose box may meet
+    // `box`, once.
+    const auto near = [&](const Eigen::AlignedBox3d& box, auto&& take, auto&& take_obstacle) {
       ++search;
       const std::array<float, 6> q = outwards(box);
       cells(box, [&](int64_t key) {
@@ -420,7 +474,10 @@ class Recombiner {
           const uint32_t i = e.face;
           if (stamp[i] != search && boxes[i].intersects(box)) {
             stamp[i] = search;  // filed in several cells
-            take(Coarse::Face_index(i));
+            if (i < own_faces)
+              take(Coarse::Face_index(i));
+            else
+              take_obstacle(size_t(i) - own_faces);
           }
         }
       });
@@ -589,10 +646,13 @@ class Recombiner {
     LocalSoup& local = local_;
     local.clear();
     for (auto f : star) local.add(f);
-    near(box, [&](Coarse::Face_index f) {
-      if (coarse_.is_removed(f) || std::find(star.begin(), star.end(), f) != star.end()) return;
-      local.add(f);
-    });
+    near(
+        box,
+        [&](Coarse::Face_index f) {
+          if (coarse_.is_removed(f) || std::find(star.begin(), star.end(), f) != star.end()) return;
+          local.add(f);
+        },
+        [&](size_t k) { local.add_obstacle(k); });
     return !local.crosses(star.size());
   }
 
@@ -647,7 +707,7 @@ class Recombiner {
             if (length < shortest &&
                 CGAL::Euler::does_satisfy_link_condition(coarse_.edge(pq), coarse_) &&
                 collapse_keeps_apart(pq, 0.0, std::numeric_limits<double>::infinity(),
-                                     [&](const Eigen::AlignedBox3d& box, auto&& take) {
+                                     [&](const Eigen::AlignedBox3d& box, auto&& take, auto&&) {
                                        for (auto f : coarse_.faces())
                                          if (boxes[f.idx()].intersects(box)) take(f);
                                      })) {
@@ -1234,11 +1294,43 @@ class Recombiner {
   // attempt, the patch's own triangles, below kMinRepairJacobian: some crossings only yield to
   // flatter quads; a lower floor on the coarse attempts left more crossings on aorta.mha). A
   // crossing left after kCrossingRounds fails the patch (the next attempt is finer).
+  // The obstacles as faces after the quads: a corner at a boundary vertex's exact position is
+  // that vertex, the others are points of their own.
+  void append_obstacles(PolygonSoup& soup) const {
+    std::map<std::array<double, 3>, int32_t> border;
+    for (size_t v = 0; v < boundary_.size(); ++v)
+      if (boundary_[v]) {
+        const Vector3d p = position(int32_t(v));
+        border.emplace(std::array<double, 3>{p.x(), p.y(), p.z()}, int32_t(v));
+      }
+    for (const auto& t : *options_.obstacles) {
+      std::vector<int32_t> face;
+      for (const Vector3d& c : t) {
+        const auto it = border.find({c.x(), c.y(), c.z()});
+        if (it != border.end()) {
+          face.push_back(it->second);
+        } else {
+          face.push_back(int32_t(soup.points.size()));
+          soup.points.push_back(c);
+        }
+      }
+      soup.faces.push_back(std::move(face));
+    }
+  }
+
   void resolve_crossings() {
     auto& m = out_.mesh;
     const double step = kCrossingStep * options_.target_edge_length;
     PolygonSoup soup = mesh::to_soup(m);  // its points follow the moves below
-    auto pairs = mesh::self_intersecting_pairs(soup);
+    own_faces_ = soup.faces.size();
+    // Where the split is exact its boundary vertices are the interface's own, so the obstacles
+    // (the surface around the patch) can be told apart from what merely touches it there: the
+    // quads crossing them go back to the split like those crossing each other.
+    if (exact_split() && options_.obstacles) append_obstacles(soup);
+    std::vector<char> own(soup.faces.size(), 0);
+    std::fill(own.begin(), own.begin() + long(own_faces_), 1);
+    auto pairs = soup.faces.size() == own_faces_ ? mesh::self_intersecting_pairs(soup)
+                                                 : mesh::self_intersecting_pairs(soup, own);
     for (int round = 0;; ++round) {
       if (round > 0 || !pairs.empty())
         spdlog::debug("junctions: recombination at {:.3g} mm: {} crossing pairs after {} rounds "
@@ -1249,9 +1341,11 @@ class Recombiner {
                     "closer than the quads' sagitta)");
       std::vector<PolyMesh::VertexHandle> moving;
       for (const auto& [a, b] : pairs)
-        for (const int32_t f : {a, b})
+        for (const int32_t f : {a, b}) {
+          if (size_t(f) >= own_faces_) continue;  // an obstacle
           for (auto v : m.fv_range(PolyMesh::FaceHandle(f)))
             if (!boundary_[size_t(v.idx())]) moving.push_back(v);
+        }
       // Where the split is exact (the patch's own triangles, or collapses of them: the split
       // quads then cover the crossing-free coarse triangles), from the second round on the
       // crossing quads and `round` rings around them go back to the split's positions outright.
@@ -1339,13 +1433,13 @@ class Recombiner {
   std::vector<std::pair<int32_t, int32_t>> crossings_after_moving(
       PolygonSoup& soup, const std::vector<std::pair<int32_t, int32_t>>& before,
       const std::vector<PolyMesh::VertexHandle>& moved) const {
-    std::vector<char> is_moved(corners_.size(), 0);
+    std::vector<char> is_moved(soup.faces.size(), 0);  // the obstacles after the quads never move
     for (auto v : moved)
       for (const int32_t f : faces_of(v)) is_moved[size_t(f)] = 1;
     std::vector<std::pair<int32_t, int32_t>> pairs;
     for (const auto& [a, b] : before)
       if (!is_moved[size_t(a)] && !is_moved[size_t(b)]) pairs.emplace_back(a, b);
-    for (size_t v = 0; v < soup.points.size(); ++v) soup.points[v] = position(int32_t(v));
+    for (size_t v = 0; v < out_.mesh.n_vertices(); ++v) soup.points[v] = position(int32_t(v));
     const auto again = mesh::self_intersecting_pairs(soup, is_moved);
     pairs.insert(pairs.end(), again.begin(), again.end());
     std::sort(pairs.begin(), pairs.end());

@@ -33,7 +33,9 @@
 #include "angiomesh/mesh/mesh.h"
 
 #include <Eigen/Core>
+#include <array>
 #include <cstdint>
+#include <memory>
 #include <vector>
 
 namespace angiomesh::junctions {
@@ -66,6 +68,12 @@ struct RecombineOptions {
   // where a patch's smoothed quads crossed another piece; empty: everything is smoothed.
   std::vector<Eigen::Vector3d> rest_near;
   double rest_radius = 0;
+  // The surface around the patch that its decimation (decimate_large, or a collapse fallback)
+  // must not cross either: stage 7 passes the conditioned triangles of the other pieces near the
+  // patch (vessels lying against it). A corner equal, bit for bit, to a boundary vertex of the
+  // patch is that vertex (the pieces share their interfaces). Null: only the patch's own
+  // triangles are checked.
+  std::shared_ptr<const std::vector<std::array<Eigen::Vector3d, 3>>> obstacles;
 };
 
 // `loops` as for mesh_junction: the patch's boundary loops, each in the direction of its boundary

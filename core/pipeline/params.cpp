@@ -56,8 +56,10 @@ const std::map<std::string, Spec>& specs() {
       {"level",
        {"auto | arrival time > 0 (auto: from the growth curve, levelset/levelset.h)",
         [](Params& p, const std::string& k, const std::string& v) {
-          if (v == "auto") p.level.reset();
-          else p.level = parse_double(k, v, 1e-9, 1e9);
+          if (v == "auto")
+            p.level.reset();
+          else
+            p.level = parse_double(k, v, 1e-9, 1e9);
         }}},
       {"cost_min",
        {"1e-3, (0, 1]: lower clamp of the fast-marching cost",
@@ -71,13 +73,17 @@ const std::map<std::string, Spec>& specs() {
           p.close_notches = parse_bool(k, v);
         }}},
       {"target_edge_length",
-       {"auto | mm in [0.01, 100] (auto: the mean voxel spacing; a surface file: its mean edge length)",
+       {"auto | mm in [0.01, 100] (auto: the mean voxel spacing; a surface file: its mean edge "
+        "length)",
         [](Params& p, const std::string& k, const std::string& v) {
-          if (v == "auto") p.target_edge_length.reset();
-          else p.target_edge_length = parse_double(k, v, 0.01, 100);
+          if (v == "auto")
+            p.target_edge_length.reset();
+          else
+            p.target_edge_length = parse_double(k, v, 0.01, 100);
         }}},
       {"smoothing_iterations",
-       {"3, [0, 100]", [](Params& p, const std::string& k, const std::string& v) {
+       {"3, [0, 100]",
+        [](Params& p, const std::string& k, const std::string& v) {
           p.smoothing_iterations = static_cast<int>(parse_int(k, v, 0, 100));
         }}},
       {"prune_factor",
@@ -97,21 +103,29 @@ const std::map<std::string, Spec>& specs() {
           p.short_tube_factor = parse_double(k, v, 0, 10);
         }}},
       {"junction_mesher",
-       {"miq | triangles: junctions by Mixed-Integer Quadrangulation, or their conditioned triangles",
+       {"miq | triangles: junctions by Mixed-Integer Quadrangulation, or their conditioned "
+        "triangles",
         [](Params& p, const std::string& k, const std::string& v) {
-          if (v == "miq") p.junction_mesher = JunctionMesher::kMiq;
-          else if (v == "triangles") p.junction_mesher = JunctionMesher::kTriangles;
-          else throw InvalidInput(kStage, k + ": '" + v + "' is not one of miq|triangles");
+          if (v == "miq")
+            p.junction_mesher = JunctionMesher::kMiq;
+          else if (v == "triangles")
+            p.junction_mesher = JunctionMesher::kTriangles;
+          else
+            throw InvalidInput(kStage, k + ": '" + v + "' is not one of miq|triangles");
         }}},
       {"junction_fallback",
        {"quads | triangles | fail: a junction MIQ cannot mesh (or one over junction_max_faces) is "
         "recombined into quads (paired and split triangles, keeping its triangles where that fails "
         "too), keeps its triangles, or fails the job; the stats name each such junction",
         [](Params& p, const std::string& k, const std::string& v) {
-          if (v == "fail") p.junction_fallback = JunctionFallback::kFail;
-          else if (v == "triangles") p.junction_fallback = JunctionFallback::kTriangles;
-          else if (v == "quads") p.junction_fallback = JunctionFallback::kQuads;
-          else throw InvalidInput(kStage, k + ": '" + v + "' is not one of quads|triangles|fail");
+          if (v == "fail")
+            p.junction_fallback = JunctionFallback::kFail;
+          else if (v == "triangles")
+            p.junction_fallback = JunctionFallback::kTriangles;
+          else if (v == "quads")
+            p.junction_fallback = JunctionFallback::kQuads;
+          else
+            throw InvalidInput(kStage, k + ": '" + v + "' is not one of quads|triangles|fail");
         }}},
       {"junction_max_faces",
        {"10000, [100, 10000000]: junction patches with more triangles are not meshed by MIQ (a "
@@ -133,14 +147,16 @@ const std::map<std::string, Spec>& specs() {
           p.recombine_coarse_max_faces = parse_int(k, v, 0, 10000000);
         }}},
       {"recombine_decimate",
-       {"off | on: patches over recombine_coarse_max_faces are first recombined on their "
-        "triangles coarsened by edge collapses (quads of about h, ~2.7× fewer, corners further "
-        "off 90°)",
+       {"on | off: patches over recombine_coarse_max_faces are first recombined on their "
+        "triangles coarsened by edge collapses, flips and a relaxation, each checked for "
+        "crossings (AVM's nidus: 246k quads instead of 393k, corners closer to 90°); off: on "
+        "their own triangles (quads of h/2)",
         [](Params& p, const std::string& k, const std::string& v) {
           p.recombine_decimate = parse_bool(k, v);
         }}},
       {"anisotropy",
-       {"3, [1, 10]: tube anisotropy s", [](Params& p, const std::string& k, const std::string& v) {
+       {"3, [1, 10]: tube anisotropy s",
+        [](Params& p, const std::string& k, const std::string& v) {
           p.anisotropy = parse_double(k, v, 1, 10);
         }}},
       {"tube_max_deviation",
@@ -152,11 +168,11 @@ const std::map<std::string, Spec>& specs() {
           p.tube_max_deviation = parse_double(k, v, 0, 100);
         }}},
       {"rotation_optimisation",
-       {"on | off", [](Params& p, const std::string& k, const std::string& v) {
-          p.rotation_optimisation = parse_bool(k, v);
-        }}},
+       {"on | off", [](Params& p, const std::string& k,
+                       const std::string& v) { p.rotation_optimisation = parse_bool(k, v); }}},
       {"threads",
-       {"0 (all), [0, 256]", [](Params& p, const std::string& k, const std::string& v) {
+       {"0 (all), [0, 256]",
+        [](Params& p, const std::string& k, const std::string& v) {
           p.threads = static_cast<int>(parse_int(k, v, 0, 256));
         }}},
       {"window_low",
@@ -170,15 +186,18 @@ const std::map<std::string, Spec>& specs() {
           p.window_high = parse_double(k, v, -1e12, 1e12);
         }}},
       {"percentile_low",
-       {"0.5, [0, 50]", [](Params& p, const std::string& k, const std::string& v) {
+       {"0.5, [0, 50]",
+        [](Params& p, const std::string& k, const std::string& v) {
           p.percentile_low = parse_double(k, v, 0, 50);
         }}},
       {"percentile_high",
-       {"99.5, [50, 100]", [](Params& p, const std::string& k, const std::string& v) {
+       {"99.5, [50, 100]",
+        [](Params& p, const std::string& k, const std::string& v) {
           p.percentile_high = parse_double(k, v, 50, 100);
         }}},
       {"max_voxels",
-       {"2^30, [1, 2^34]", [](Params& p, const std::string& k, const std::string& v) {
+       {"2^30, [1, 2^34]",
+        [](Params& p, const std::string& k, const std::string& v) {
           p.max_voxels = parse_int(k, v, 1, int64_t{1} << 34);
         }}},
       {"seeds",

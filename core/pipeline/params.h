@@ -43,8 +43,8 @@ struct Params {
                                            // crossing checks grow with the patch)
   int64_t recombine_coarse_max_faces = 50000;  // larger patches are recombined on their own
                                                // triangles, without the coarse remeshing
-  bool recombine_decimate = false;             // ... or first on their triangles coarsened by
-                                               // collapses (fewer quads, corners further off)
+  bool recombine_decimate = true;              // ... first on their triangles coarsened by
+                                               // checked collapses (quads of about h, not h/2)
   double anisotropy = 3.0;                 // tube anisotropy s, 1..10
   double tube_max_deviation = 1.0;         // × target edge length: a tube farther than this from
                                            // its triangles (or than every junction mesh from its

@@ -468,6 +468,32 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
   junctions::JunctionOptions options;
   options.target_edge_length = s.target_edge_length;
   const junctions::RecombineOptions recombine = recombine_options(s);
+  // The conditioned triangles, for the surface around each recombined patch (its decimation's
+  // obstacles): within 4h of the patch's box, outside the patch.
+  std::vector<std::array<Eigen::Vector3d, 3>> triangles;
+  triangles.reserve(seg.mesh.n_faces());
+  for (auto f : seg.mesh.faces()) {
+    auto& t = triangles.emplace_back();
+    size_t k = 0;
+    for (auto v : seg.mesh.fv_range(f))
+      if (k < 3) t[k++] = Eigen::Vector3d(seg.mesh.point(v).data());
+  }
+  const auto around = [&](const JunctionPatch& patch) {
+    std::vector<char> in_patch(seg.segments.size(), 0);
+    for (const int32_t g : patch.segments) in_patch[size_t(g)] = 1;
+    Eigen::AlignedBox3d box;
+    for (auto v : patch.mesh.vertices()) box.extend(Eigen::Vector3d(patch.mesh.point(v).data()));
+    box.min().array() -= 4 * s.target_edge_length;
+    box.max().array() += 4 * s.target_edge_length;
+    auto near = std::make_shared<std::vector<std::array<Eigen::Vector3d, 3>>>();
+    for (size_t f = 0; f < triangles.size(); ++f) {
+      if (in_patch[size_t(seg.face_segment[f])]) continue;
+      Eigen::AlignedBox3d b;
+      for (const auto& c : triangles[f]) b.extend(c);
+      if (b.intersects(box)) near->push_back(triangles[f]);
+    }
+    return std::shared_ptr<const std::vector<std::array<Eigen::Vector3d, 3>>>(std::move(near));
+  };
   std::vector<junctions::JunctionMesh> meshed(patches.size());
   std::vector<std::string> miq_failure(patches.size());  // why MIQ did not mesh it, if not
   std::mutex progress_mutex;
@@ -518,8 +544,9 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
                                std::to_string(s.params.recombine_max_faces);
         } else if (s.params.junction_fallback == JunctionFallback::kQuads) {
           try {
-            meshed[i] = junctions::recombine_junction(patches[i].mesh, patches[i].loops,
-                                                      recombine);
+            junctions::RecombineOptions o = recombine;
+            o.obstacles = around(patches[i]);
+            meshed[i] = junctions::recombine_junction(patches[i].mesh, patches[i].loops, o);
             if (!meshed[i].failure.empty())
               meshed[i].failure = miq_failure[i] + "; recombined quads: " + meshed[i].failure;
           } catch (const Error& e) {
