@@ -57,8 +57,9 @@ struct RecombineOptions {
                                      // but recombined on its own triangles (quads of h/2), >= 0
   bool decimate_large = false;  // such a patch is first coarsened by edge collapses, flips and
                                 // a relaxation, each checked for crossings (quads of about h):
-                                // fewer, better quads but slower (AVM's nidus: 314k quads at
-                                // 9.2° in 15 s against 506k at 9.8° in 8.5 s)
+                                // fewer, better quads (AVM's nidus: 246k quads at 9.1° in ~7 s
+                                // against 393k at 9.7° in ~6 s); the pipeline turns it on
+                                // (recombine_decimate)
   bool collapse_fallback = true;  // a patch whose coarse attempts fail is next recombined on its
                                   // own triangles coarsened by collapses (quads of about h), before
                                   // its own triangles themselves (quads of h/2)
