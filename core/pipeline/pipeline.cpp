@@ -17,20 +17,20 @@
 
 #include <spdlog/spdlog.h>
 #include <sys/resource.h>
-#include <tbb/blocked_range.h>
-#include <tbb/parallel_for.h>
 #include <tbb/task_arena.h>
+#include <tbb/task_group.h>
 #include <time.h>
 #include <algorithm>
+#include <array>
+#include <atomic>
 #include <bit>
 #include <chrono>
-#include <map>
-#include <set>
-#include <array>
 #include <exception>
+#include <map>
 #include <mutex>
 #include <numeric>
 #include <optional>
+#include <set>
 
 namespace angiomesh::pipeline {
 namespace {
@@ -528,8 +528,13 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
   std::stable_sort(by_size.begin(), by_size.end(), [&](size_t a, size_t b) {
     return patches[a].mesh.n_faces() > patches[b].mesh.n_faces();
   });
-  auto body = [&](const tbb::blocked_range<size_t>& range) {
-    for (size_t r = range.begin(); r != range.end(); ++r) {
+  // Each worker takes the largest patch left (an atomic counter over by_size), so the nidus runs
+  // on one thread while the others share the rest. (A parallel_for over by_size halved the range
+  // instead: AVM's junction stage 9.36 s median against 8.25 s, 6 runs each, alternated.) The
+  // patches are independent: the result is the same for any schedule.
+  std::atomic<size_t> next{0};
+  auto body = [&] {
+    for (size_t r; (r = next.fetch_add(1)) < patches.size();) {
       const size_t i = by_size[r];
       if (ctx.cancel.cancelled()) return;
       miq_failure[i] = miq(i);
@@ -561,12 +566,16 @@ nlohmann::json run_junctions(State& s, const StageContext& ctx, Artifact& artifa
       ctx.progress(double(++done) / double(patches.size()), "junctions");
     }
   };
-  const tbb::blocked_range<size_t> all(0, patches.size(), 1);
+  const auto run_workers = [&] {
+    tbb::task_group workers;
+    for (int t = 0; t < tbb::this_task_arena::max_concurrency(); ++t) workers.run(body);
+    workers.wait();
+  };
   if (ctx.threads > 0) {
     tbb::task_arena arena(ctx.threads);
-    arena.execute([&] { tbb::parallel_for(all, body); });
+    arena.execute(run_workers);
   } else {
-    tbb::parallel_for(all, body);
+    run_workers();
   }
   ctx.cancel.throw_if_cancelled("junctions");
 
