@@ -332,6 +332,20 @@ class Recombiner {
       }
   }
 
+  // Adds to `local` the triangles `near(box, take, take_obstacle)` offers: the patch's (but the
+  // removed ones and those of `star`, which the caller adds as it needs them) and the obstacles.
+  template <class Near>
+  void add_near(LocalSoup& local, const std::vector<Coarse::Face_index>& star,
+                const Eigen::AlignedBox3d& box, Near&& near) const {
+    near(
+        box,
+        [&](Coarse::Face_index f) {
+          if (coarse_.is_removed(f) || std::find(star.begin(), star.end(), f) != star.end()) return;
+          local.add(f);
+        },
+        [&](size_t k) { local.add_obstacle(k); });
+  }
+
   // Whether collapsing pq's source p into its target q (which stays where it is) keeps the
   // triangles that p's others become turned by less than acos(min_turn) (0: the same way), with
   // no edge from q longer than √longest2, and crossing no triangle: the mesh report's exact test
@@ -364,13 +378,7 @@ class Recombiner {
       local.triangles.push_back(face);
     }
     const size_t moved = local.triangles.size();
-    near(
-        box,
-        [&](Coarse::Face_index f) {
-          if (coarse_.is_removed(f) || std::find(star.begin(), star.end(), f) != star.end()) return;
-          local.add(f);
-        },
-        [&](size_t k) { local.add_obstacle(k); });
+    add_near(local, star, box, near);
     return !local.crosses(moved);
   }
 
@@ -646,13 +654,7 @@ class Recombiner {
     LocalSoup& local = local_;
     local.clear();
     for (auto f : star) local.add(f);
-    near(
-        box,
-        [&](Coarse::Face_index f) {
-          if (coarse_.is_removed(f) || std::find(star.begin(), star.end(), f) != star.end()) return;
-          local.add(f);
-        },
-        [&](size_t k) { local.add_obstacle(k); });
+    add_near(local, star, box, near);
     return !local.crosses(star.size());
   }
 
