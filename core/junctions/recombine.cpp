@@ -310,7 +310,6 @@ class Recombiner {
     bool crosses(size_t own) const { return mesh::crosses_any(points, triangles, own); }
   };
   mutable LocalSoup local_{*this};  // decimate()'s tests, one at a time
-  size_t own_faces_ = 0;  // resolve_crossings: the quads, before the obstacles in its soup
   // Per obstacle corner, the boundary vertex of coarse_ at exactly its position, or −1.
   std::vector<std::array<int32_t, 3>> obstacle_corner_;
 
@@ -1324,14 +1323,14 @@ class Recombiner {
     auto& m = out_.mesh;
     const double step = kCrossingStep * options_.target_edge_length;
     PolygonSoup soup = mesh::to_soup(m);  // its points follow the moves below
-    own_faces_ = soup.faces.size();
+    const size_t quads = soup.faces.size();  // the obstacles come after them
     // Where the split is exact its boundary vertices are the interface's own, so the obstacles
     // (the surface around the patch) can be told apart from what merely touches it there: the
     // quads crossing them go back to the split like those crossing each other.
     if (exact_split() && options_.obstacles) append_obstacles(soup);
     std::vector<char> own(soup.faces.size(), 0);
-    std::fill(own.begin(), own.begin() + long(own_faces_), 1);
-    auto pairs = soup.faces.size() == own_faces_ ? mesh::self_intersecting_pairs(soup)
+    std::fill(own.begin(), own.begin() + long(quads), 1);
+    auto pairs = soup.faces.size() == quads ? mesh::self_intersecting_pairs(soup)
                                                  : mesh::self_intersecting_pairs(soup, own);
     for (int round = 0;; ++round) {
       if (round > 0 || !pairs.empty())
@@ -1344,7 +1343,7 @@ class Recombiner {
       std::vector<PolyMesh::VertexHandle> moving;
       for (const auto& [a, b] : pairs)
         for (const int32_t f : {a, b}) {
-          if (size_t(f) >= own_faces_) continue;  // an obstacle
+          if (size_t(f) >= quads) continue;  // an obstacle
           for (auto v : m.fv_range(PolyMesh::FaceHandle(f)))
             if (!boundary_[size_t(v.idx())]) moving.push_back(v);
         }
