@@ -1469,6 +1469,61 @@ TEST(Recombine, LargePatchesKeepTheirInterfaceVerticesAndCrossNothing) {
   }
 }
 
+// The exact split is valid by itself, before any smoothing: the crossing repair sends quads back
+// to it. An unpaired triangle with one interface edge kept whole used to split at its centroid,
+// which lies on both medians its quad over the interface edge could use: a corner of exactly 180°
+// (AVM's nidus decimated at 2h kept 3 such quads, and the patch failed).
+TEST(Recombine, RimTrianglesSplitWithoutAFlatCorner) {
+  using Eigen::Vector3d;
+  const std::vector<std::array<Vector3d, 3>> triangles = {
+      {Vector3d(0, 0, 0), Vector3d(1, 0, 0), Vector3d(0.5, std::sqrt(0.75), 0)},  // equilateral
+      {Vector3d(0, 0, 0), Vector3d(1, 0, 0), Vector3d(0, 1, 0)},                  // right at b
+      {Vector3d(0, 0, 0), Vector3d(2, 0, 0), Vector3d(1, 0.4, 0)},                // obtuse at y
+      {Vector3d(0, 0, 0), Vector3d(0.5, 0, 0), Vector3d(0.2, 1.5, 0)},            // tall
+      {Vector3d(1, 2, 3), Vector3d(2, 2.5, 3), Vector3d(1.2, 3, 4)},              // tilted
+  };
+  for (size_t t = 0; t < triangles.size(); ++t) {
+    const auto& [b, b_next, y] = triangles[t];
+    const Vector3d n = (b_next - b).cross(y - b).normalized();
+    const Vector3d centroid = (b + b_next + y) / 3;
+    EXPECT_NEAR(junctions::detail::rim_triangle_split_jacobian(b, b_next, y, centroid, n), 0, 1e-9)
+        << "triangle " << t << ": the centroid's split has a flat corner";
+    const Vector3d c = junctions::detail::rim_triangle_centre(b, b_next, y, n);
+    const double j = junctions::detail::rim_triangle_split_jacobian(b, b_next, y, c, n);
+    EXPECT_GT(j, 0.15) << "triangle " << t;
+    // Inside the triangle, so the split still covers exactly the triangle.
+    const double area = (b_next - b).cross(y - b).dot(n);
+    for (const auto& [p, q] : {std::pair(b, b_next), std::pair(b_next, y), std::pair(y, b)})
+      EXPECT_GT((q - p).cross(c - p).dot(n) / area, 0.05) << "triangle " << t;
+    std::printf("[ junctions ] rim triangle %zu: smallest corner Jacobian %.3f (centroid 0)\n", t,
+                j);
+  }
+}
+
+// The same on whole patches: with no pairs, every triangle of each tree junction is split on its
+// own, those along the interfaces included (either of the two rim orders), and no corner of the
+// split is flat or folded.
+TEST(Recombine, TheExactSplitOfUnpairedTrianglesHasNoFlatCorner) {
+  const auto& patches = tree_patches();
+  for (size_t i = 0; i < patches.junctions.size(); ++i) {
+    const TriMesh& m = patches.junctions[i];
+    const auto loops = junctions::boundary_loops(m);
+    for (const bool decimate : {false, true}) {
+      const std::string name = "junction " + std::to_string(i) + (decimate ? " decimated" : " own");
+      junctions::RecombineOptions o;
+      o.target_edge_length = mean_edge_length(m);
+      o.coarse_max_faces = 0;
+      o.decimate_large = decimate;
+      o.max_pair_deviation = 0;  // no pairs
+      const auto r = junctions::recombine_junction(m, loops, o);
+      ASSERT_EQ(r.failure, "") << name;
+      EXPECT_GT(r.stats.split_min_scaled_jacobian, 1e-3) << name;
+      std::printf("[ junctions ] %s unpaired: split's smallest corner Jacobian %.3f\n",
+                  name.c_str(), r.stats.split_min_scaled_jacobian);
+    }
+  }
+}
+
 // The surface beside a patch (RecombineOptions::obstacles: in the pipeline, the other pieces'
 // triangles near it, vessels lying against it) is not crossed by its decimation: here a copy of
 // each tree junction moved inwards by a small fraction of h, which the decimated quads' chords
@@ -1676,6 +1731,9 @@ TEST(Recombine, RejectsBadInput) {
   auto bad = o;
   bad.coarse_scale = 0.5;
   EXPECT_THROW(junctions::recombine_junction(m, loops, bad), InvalidInput) << "coarse_scale";
+  bad = o;
+  bad.decimate_scale = 4.5;
+  EXPECT_THROW(junctions::recombine_junction(m, loops, bad), InvalidInput) << "decimate_scale";
   bad = o;
   bad.smoothing_iterations = -1;
   EXPECT_THROW(junctions::recombine_junction(m, loops, bad), InvalidInput) << "smoothing";

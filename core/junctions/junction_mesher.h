@@ -66,6 +66,9 @@ struct JunctionStats {
   int64_t irregular_vertices = 0;     // interior vertices of valence ≠ 4 (set by the recombiner;
                                       // MIQ's are its singularities)
   bool collapses = false;             // recombined on its own triangles coarsened by collapses
+  double split_min_scaled_jacobian = 1;  // recombined with the exact split: the smallest corner
+                                         // scaled Jacobian of the split's own positions, before
+                                         // any smoothing (where the crossing repair falls back)
 };
 
 struct JunctionMesh {

@@ -92,6 +92,9 @@ void check_options(const RecombineOptions& o) {
   if (!(o.coarse_scale >= 1 && o.coarse_scale <= 4))
     throw InvalidInput("junctions", "coarse_scale " + std::to_string(o.coarse_scale) +
                                         " is outside [1, 4]");
+  if (!(o.decimate_scale >= 1 && o.decimate_scale <= 4))
+    throw InvalidInput("junctions",
+                       "decimate_scale " + std::to_string(o.decimate_scale) + " is outside [1, 4]");
   if (o.remeshing_iterations < 1 || o.remeshing_iterations > 20)
     throw InvalidInput("junctions", "remeshing_iterations " +
                                         std::to_string(o.remeshing_iterations) +
@@ -115,6 +118,17 @@ void check_options(const RecombineOptions& o) {
     throw InvalidInput("junctions", "smoothing_iterations " +
                                         std::to_string(o.smoothing_iterations) +
                                         " is outside [0, 100]");
+}
+
+// The smallest corner scaled Jacobian of the quad p against n.
+double corner_jacobian(const std::array<Vector3d, 4>& p, const Vector3d& n) {
+  double worst = 1;
+  for (size_t i = 0; i < 4; ++i) {
+    const Vector3d next = p[(i + 1) % 4] - p[i], prev = p[(i + 3) % 4] - p[i];
+    const double len = next.norm() * prev.norm();
+    worst = std::min(worst, len > 0 ? next.cross(prev).dot(n) / len : -1.0);
+  }
+  return worst;
 }
 
 // The largest corner-angle deviation from 90°, in degrees, of the quad (corners counter-clockwise
@@ -1053,12 +1067,19 @@ class Recombiner {
           return fail("the split quads do not form a manifold mesh");
         continue;
       }
-      const int32_t c = add_vertex(
-          exact_split() && element.size() == 4
-              ? Vector3d(0.5 * (point(coarse_.source(element[0])) +
-                                point(coarse_.source(element[2]))))
-              : Vector3d(centre / double(element.size())),
-          n, false, true);
+      Vector3d centre_point = exact_split() && element.size() == 4
+                                  ? Vector3d(0.5 * (point(coarse_.source(element[0])) +
+                                                    point(coarse_.source(element[2]))))
+                                  : Vector3d(centre / double(element.size()));
+      // An unpaired triangle (b, b', y) with the interface edge b b': its rim is [m, y, m', b, b',
+      // m] or [m', b, b', m, y, m'] (m, m' the midpoints of b'y and yb).
+      if (whole_border && rim.size() == 6) {
+        const bool y_first = new_point_[size_t(rim[2])];
+        centre_point = detail::rim_triangle_centre(position(rim[y_first ? 3 : 1]),
+                                                   position(rim[y_first ? 4 : 2]),
+                                                   position(rim[y_first ? 1 : 4]), n);
+      }
+      const int32_t c = add_vertex(centre_point, n, false, true);
 
       for (size_t from = 0; from + 1 < rim.size();) {
         size_t to = from + 1;
@@ -1110,17 +1131,6 @@ class Recombiner {
     }
   }
 
-  // The smallest corner scaled Jacobian of the quad p against n.
-  static double corner_jacobian(const std::array<Vector3d, 4>& p, const Vector3d& n) {
-    double worst = 1;
-    for (size_t i = 0; i < 4; ++i) {
-      const Vector3d next = p[(i + 1) % 4] - p[i], prev = p[(i + 3) % 4] - p[i];
-      const double len = next.norm() * prev.norm();
-      worst = std::min(worst, len > 0 ? next.cross(prev).dot(n) / len : -1.0);
-    }
-    return worst;
-  }
-
   // Whether the split's points lie on the coarse triangles as they are, without projection.
   // (Only on a patch over coarse_max_faces: on a smaller one the fallback to its own triangles
   // keeps the split of the coarse attempts — centres at the corners' mean, projected, interface
@@ -1167,6 +1177,10 @@ class Recombiner {
         for (const int32_t v : corners_[f])
           if (v >= 0) vertex_faces_[size_t(next[size_t(v)]++)] = int32_t(f);
     }
+    if (exact_split())
+      for (size_t f = 0; f < corners_.size(); ++f)
+        out_.stats.split_min_scaled_jacobian =
+            std::min(out_.stats.split_min_scaled_jacobian, min_jacobian(int32_t(f)));
     if (!exact_split())
       for (auto v : m.vertices())
         if (new_point_[size_t(v.idx())] && !boundary_[size_t(v.idx())])
@@ -1182,7 +1196,11 @@ class Recombiner {
     // (There the projection is a quarter of the smoothing's time; every 8th step instead of every
     // 4th: the same 9.78° on the nidus, Hausdorff 0.680 against 0.673 mm, 7.2 s against 8.4 s.)
     const int project_every = exact_split() ? 2 * kProjectEvery : kProjectEvery;
-    const int steps = length_ > 0 ? options_.smoothing_iterations
+    // A large patch decimated (decimate_large) gets twice the steps: its quads are larger than
+    // the patch's triangles, and its vertices have further to go (AVM's nidus at 1.6 h: 9.85° after
+    // 20 steps, 9.59° after 40; at 2h 10.63°, 10.44°, 10.37° after 20, 40, 80).
+    const bool decimated_large = decimate_ && int64_t(patch_.n_faces()) > options_.coarse_max_faces;
+    const int steps = length_ > 0 ? options_.smoothing_iterations * (decimated_large ? 2 : 1)
                                   : options_.smoothing_iterations * (exact_split() ? 3 : 4) / 2;
     // Vertices in colour classes, no two of a class on one quad (greedy, index order): a class
     // moves in parallel, each vertex reading only other classes' positions, so a step is the
@@ -1701,6 +1719,39 @@ class Recombiner {
 
 }  // namespace
 
+namespace detail {
+
+double rim_triangle_split_jacobian(const Vector3d& b, const Vector3d& b_next, const Vector3d& y,
+                                   const Vector3d& c, const Vector3d& n) {
+  const Vector3d m = 0.5 * (b_next + y), m_prev = 0.5 * (y + b);
+  // The quad at y, and the better of the two ways of splitting the interface stretch, as split()
+  // chooses between them.
+  const double at_y = corner_jacobian({y, m_prev, c, m}, n);
+  const double stretch =
+      std::max(corner_jacobian({b, b_next, c, m_prev}, n), corner_jacobian({b_next, m, c, b}, n));
+  return std::min(at_y, stretch);
+}
+
+Vector3d rim_triangle_centre(const Vector3d& b, const Vector3d& b_next, const Vector3d& y,
+                             const Vector3d& n) {
+  Vector3d best = (b + b_next + y) / 3;
+  double best_worst = -std::numeric_limits<double>::infinity();
+  constexpr int kSteps = 10;  // barycentric weights in tenths, each at least one tenth
+  for (int i = 1; i < kSteps; ++i)
+    for (int j = 1; i + j < kSteps; ++j) {
+      const double wb = double(i) / kSteps, wb_next = double(j) / kSteps;
+      const Vector3d c = wb * b + wb_next * b_next + (1 - wb - wb_next) * y;
+      if (const double worst = rim_triangle_split_jacobian(b, b_next, y, c, n);
+          worst > best_worst) {
+        best_worst = worst;
+        best = c;
+      }
+    }
+  return best;
+}
+
+}  // namespace detail
+
 JunctionMesh recombine_junction(const TriMesh& patch,
                                 const std::vector<std::vector<int32_t>>& loops,
                                 const RecombineOptions& options) {
@@ -1740,10 +1791,16 @@ JunctionMesh recombine_junction(const TriMesh& patch,
   std::vector<std::pair<double, bool>> attempts;
   const bool collapse_first = coarse ? options.collapse_fallback : options.decimate_large;
   if (coarse) attempts.insert(attempts.end(), {{first, false}, {0.75 * first, false}});
-  if (collapse_first) attempts.insert(attempts.end(), {{first, true}, {0.75 * first, true}});
+  // A large patch's decimation keeps every interface edge whole, so a thin vessel's interface
+  // needs no kMinCoarseEdges there: AVM's nidus (an interface loop of 5.3 mm) was decimated at
+  // 1.26 h instead of 1.6 h, 246k quads instead of 148k.
+  const double decimated_first = coarse ? first : options.decimate_scale * h;
+  if (collapse_first)
+    attempts.insert(attempts.end(), {{decimated_first, true}, {0.75 * decimated_first, true}});
   attempts.emplace_back(0.0, !coarse);
   for (const auto& [length, collapses] : attempts) {
-    if (length > 0 && length < first && length < kMinSecond * h) continue;
+    if (length > 0 && length < (collapses ? decimated_first : first) && length < kMinSecond * h)
+      continue;
     ++attempt;
     result = Recombiner(patch, loops, options, tree, length, collapses).run();
     result.stats.attempts = attempt;

@@ -55,11 +55,15 @@ struct RecombineOptions {
   int64_t coarse_max_faces = 50000;  // a patch with more triangles is not remeshed coarsely
                                      // (that crosses the walls of one that large: AVM's nidus)
                                      // but recombined on its own triangles (quads of h/2), >= 0
-  bool decimate_large = false;  // such a patch is first coarsened by edge collapses, flips and
-                                // a relaxation, each checked for crossings (quads of about h):
-                                // fewer, better quads (AVM's nidus: 246k quads at 9.1° in ~7 s
-                                // against 393k at 9.7° in ~6 s); the pipeline turns it on
+  bool decimate_large = false;       // such a patch is first coarsened by edge collapses, flips and
+                                     // a relaxation, each checked for crossings (quads of about h):
+                                // fewer, better quads (AVM's nidus: 144k quads at 9.6° in ~4 s
+                                // against 393k at 9.7° in ~4 s); the pipeline turns it on
                                 // (recombine_decimate)
+  double decimate_scale = 1.6;  // the length such a patch is decimated to, × h, [1, 4]: not capped
+                                // by the interfaces' lengths (the decimation keeps their edges
+                                // whole). AVM's nidus at 1.4 / 1.6 / 2 h: 189k / 144k / 98k quads
+                                // at 9.15° / 9.59° / 10.44° (the pipeline's ≤ 10° bound)
   bool collapse_fallback = true;  // a patch whose coarse attempts fail is next recombined on its
                                   // own triangles coarsened by collapses (quads of about h), before
                                   // its own triangles themselves (quads of h/2)
@@ -85,5 +89,25 @@ struct RecombineOptions {
 JunctionMesh recombine_junction(const TriMesh& patch,
                                 const std::vector<std::vector<int32_t>>& loops,
                                 const RecombineOptions& options);
+
+namespace detail {
+
+// Where the exact split (a patch over coarse_max_faces) divides an unpaired triangle (b, b_next,
+// y), counter-clockwise about n, whose edge b b_next is an interface edge kept whole. The split
+// makes the quad (y, m', c, m) and, over the interface edge, the quad (b, b_next, c, m') with the
+// triangle (b_next, m, c) or the mirror image (m and m' the midpoints of b_next y and y b). At the
+// centroid both ways have a corner of exactly 180°: it lies on the medians from b_next to m' and
+// from b to m. The crossing repair sends quads back to the split, so such a quad stayed flat (AVM's
+// nidus decimated at 2h: 3 of them, and the patch failed). The centre returned is the point of a
+// grid of barycentric weights (tenths) inside the triangle whose split has the largest smallest
+// corner.
+Eigen::Vector3d rim_triangle_centre(const Eigen::Vector3d& b, const Eigen::Vector3d& b_next,
+                                    const Eigen::Vector3d& y, const Eigen::Vector3d& n);
+// The smallest corner scaled Jacobian, against n, of that split with centre c.
+double rim_triangle_split_jacobian(const Eigen::Vector3d& b, const Eigen::Vector3d& b_next,
+                                   const Eigen::Vector3d& y, const Eigen::Vector3d& c,
+                                   const Eigen::Vector3d& n);
+
+}  // namespace detail
 
 }  // namespace angiomesh::junctions

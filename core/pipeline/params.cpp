@@ -149,10 +149,17 @@ const std::map<std::string, Spec>& specs() {
       {"recombine_decimate",
        {"on | off: patches over recombine_coarse_max_faces are first recombined on their "
         "triangles coarsened by edge collapses, flips and a relaxation, each checked for "
-        "crossings (AVM's nidus: 246k quads instead of 393k, corners closer to 90°); off: on "
-        "their own triangles (quads of h/2)",
+        "crossings (AVM's nidus: 144k quads instead of 393k); off: on their own triangles "
+        "(quads of h/2)",
         [](Params& p, const std::string& k, const std::string& v) {
           p.recombine_decimate = parse_bool(k, v);
+        }}},
+      {"recombine_decimate_scale",
+       {"1.6, [1, 4]: the edge length, × h, that recombine_decimate coarsens those patches to; "
+        "longer gives fewer, larger quads with corners further from 90° (AVM's nidus at 1.4 / "
+        "1.6 / 2: 189k / 144k / 98k quads at 9.2° / 9.6° / 10.4°)",
+        [](Params& p, const std::string& k, const std::string& v) {
+          p.recombine_decimate_scale = parse_double(k, v, 1, 4);
         }}},
       {"anisotropy",
        {"3, [1, 10]: tube anisotropy s",
@@ -306,6 +313,7 @@ nlohmann::json to_json(const Params& p) {
       {"recombine_max_faces", p.recombine_max_faces},
       {"recombine_coarse_max_faces", p.recombine_coarse_max_faces},
       {"recombine_decimate", p.recombine_decimate},
+      {"recombine_decimate_scale", p.recombine_decimate_scale},
       {"anisotropy", p.anisotropy},
       {"tube_max_deviation", p.tube_max_deviation},
       {"rotation_optimisation", p.rotation_optimisation},

@@ -45,6 +45,7 @@ struct Params {
                                                // triangles, without the coarse remeshing
   bool recombine_decimate = true;              // ... first on their triangles coarsened by
                                                // checked collapses (quads of about h, not h/2)
+  double recombine_decimate_scale = 1.6;       // ... to this edge length × h, [1, 4]
   double anisotropy = 3.0;                 // tube anisotropy s, 1..10
   double tube_max_deviation = 1.0;         // × target edge length: a tube farther than this from
                                            // its triangles (or than every junction mesh from its

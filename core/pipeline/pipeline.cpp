@@ -405,6 +405,7 @@ junctions::RecombineOptions recombine_options(const State& s) {
   o.target_edge_length = s.target_edge_length;
   o.coarse_max_faces = s.params.recombine_coarse_max_faces;
   o.decimate_large = s.params.recombine_decimate;
+  o.decimate_scale = s.params.recombine_decimate_scale;
   return o;
 }
 
