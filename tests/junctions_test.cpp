@@ -1452,7 +1452,7 @@ TEST(Recombine, LargePatchesKeepTheirInterfaceVerticesAndCrossNothing) {
       EXPECT_EQ(rep.boundary_loops, int64_t(loops.size())) << name;
       EXPECT_EQ(rep.euler_characteristic, 2 - int64_t(loops.size())) << name;
       EXPECT_LE(r.stats.faces - r.stats.quads, interface_edges) << name;
-      // Decimated, the interfaces keep their edges of h beside coarse triangles of 2h: on a
+      // Decimated, the interfaces keep their edges of h beside coarse triangles of 1.6 h: on a
       // patch this small the skewed rim dominates (17.9–22.4° here with the flips and the
       // relaxation after the collapses, 20.0–23.5° with collapses alone; AVM's nidus 9.2°).
       EXPECT_LT(rep.angle_deviation_mean, decimate ? 23.0 : 15.0) << name;

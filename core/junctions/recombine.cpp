@@ -1793,7 +1793,7 @@ JunctionMesh recombine_junction(const TriMesh& patch,
   if (coarse) attempts.insert(attempts.end(), {{first, false}, {0.75 * first, false}});
   // A large patch's decimation keeps every interface edge whole, so a thin vessel's interface
   // needs no kMinCoarseEdges there: AVM's nidus (an interface loop of 5.3 mm) was decimated at
-  // 1.26 h instead of 1.6 h, 246k quads instead of 148k.
+  // 1.26 h instead of 1.6 h, 246k quads instead of 144k.
   const double decimated_first = coarse ? first : options.decimate_scale * h;
   if (collapse_first)
     attempts.insert(attempts.end(), {{decimated_first, true}, {0.75 * decimated_first, true}});

@@ -55,15 +55,15 @@ struct RecombineOptions {
   int64_t coarse_max_faces = 50000;  // a patch with more triangles is not remeshed coarsely
                                      // (that crosses the walls of one that large: AVM's nidus)
                                      // but recombined on its own triangles (quads of h/2), >= 0
-  bool decimate_large = false;       // such a patch is first coarsened by edge collapses, flips and
-                                     // a relaxation, each checked for crossings (quads of about h):
-                                // fewer, better quads (AVM's nidus: 144k quads at 9.6° in ~4 s
-                                // against 393k at 9.7° in ~4 s); the pipeline turns it on
-                                // (recombine_decimate)
-  double decimate_scale = 1.6;  // the length such a patch is decimated to, × h, [1, 4]: not capped
-                                // by the interfaces' lengths (the decimation keeps their edges
-                                // whole). AVM's nidus at 1.4 / 1.6 / 2 h: 189k / 144k / 98k quads
-                                // at 9.15° / 9.59° / 10.44° (the pipeline's ≤ 10° bound)
+  // Such a patch is first coarsened by edge collapses, flips and a relaxation, each checked for
+  // crossings, to decimate_scale·h: fewer, better quads (AVM's nidus: 144k quads at 9.6° in ~4 s
+  // against 393k at 9.7° in ~4 s on its own triangles); the pipeline turns it on
+  // (recombine_decimate).
+  bool decimate_large = false;
+  // The length, × h, such a patch is decimated to, [1, 4]. Not capped by the interfaces' lengths:
+  // the decimation keeps their edges whole. AVM's nidus at 1.4 / 1.6 / 2 h: 189k / 144k / 98k
+  // quads at 9.15° / 9.59° / 10.44° (the pipeline's bound is 10°).
+  double decimate_scale = 1.6;
   bool collapse_fallback = true;  // a patch whose coarse attempts fail is next recombined on its
                                   // own triangles coarsened by collapses (quads of about h), before
                                   // its own triangles themselves (quads of h/2)
