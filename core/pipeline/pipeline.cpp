@@ -1166,6 +1166,7 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
   nlohmann::json demoted = nlohmann::json::array();
   nlohmann::json demoted_for_crossings = nlohmann::json::array();
   nlohmann::json recombined_again = nlohmann::json::array();
+  nlohmann::json recombined_for_tubes = nlohmann::json::array();
   nlohmann::json flat_quads = nlohmann::json::array();
   std::set<int32_t> isotropic_tubes, crossing_tubes;
   TubeCache cache;
@@ -1218,6 +1219,7 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
       stats["junctions_kept_as_triangles_for_tubes"] = demoted;
       stats["junctions_kept_as_triangles_for_crossings"] = demoted_for_crossings;
       stats["junctions_recombined_on_their_triangles_for_crossings"] = recombined_again;
+      stats["junctions_recombined_on_their_triangles_for_tubes"] = recombined_for_tubes;
       stats["junctions_flat_quads_for_crossings"] = flat_quads;
       stats["tubes_kept_as_triangles_for_crossings"] = crossing_tubes.size();
       stats["crossing_pairs_between_pieces"] = crossing_pairs_found;
@@ -1246,9 +1248,12 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
       // recombined coarsely, on collapses or on its own triangles smoothed there); should that
       // cross again, its own triangles split without any smoothing, which cross nothing the
       // triangles would not. A patch that goes back for a tube that cannot meet it is recombined
-      // on its own triangles only where its quads were on collapses of them.
+      // on its own triangles once: the exact split keeps the patch's own interface vertices, which
+      // the tube's triangles meet as they would the patch's triangles. (Before, only a patch whose
+      // quads were on collapses got that; with close_notches=on AVM's tube 28 kept its triangles
+      // beside two MIQ junctions, which went back to 13k triangles: quad ratio 0.947. Now 0.986.)
       bool quads_again = false;
-      const int fallbacks = crossing_demotion ? 2 : patch.collapsed ? 1 : 0;
+      const int fallbacks = crossing_demotion ? 2 : 1;
       while (!quads_again && patch.patch && patch.fallbacks < fallbacks) {
         const bool flat = ++patch.fallbacks == 2;
         junctions::RecombineOptions o = recombine_options(s);
@@ -1268,7 +1273,10 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
         }
         if (jm.failure.empty()) {
           s.pieces.push_back(junction_piece(s, *patch.patch, p, jm));
-          (flat ? flat_quads : recombined_again).push_back(patch.segments);
+          auto& named = flat                ? flat_quads
+                        : crossing_demotion ? recombined_again
+                                            : recombined_for_tubes;
+          named.push_back(patch.segments);
           spdlog::info("tubes: junction segment {}: {} {}, {} quads", patch.segments[0],
                        flat ? "flat quads on its own triangles" : "quads on its own triangles",
                        crossing_demotion ? "for crossings" : "for a tube beside it",
