@@ -126,6 +126,35 @@ TEST(PipelineOnCarotid, ClosingTheNotchLetsMiqMeshEveryJunction) {
               "%.2f°\n", result.mesh->faces.size(), whole.quad_ratio, whole.angle_deviation_mean);
 }
 
+// AVM.nii.gz with close_notches: a tube keeps its triangles (it crosses another tube) and they
+// cannot be conformed to the MIQ junctions beside it. Those junctions go back, and are recombined
+// on their own triangles, whose interface vertices the tube's triangles meet; they kept 13k
+// triangles before (quad ratio 0.947).
+TEST(PipelineOnAvm, JunctionsSentBackForATubeAreRecombined) {
+  ANGIOMESH_REQUIRE_SHARED_DATA(data);
+  pipeline::Params params;
+  pipeline::apply(params, "close_notches", "on");
+  const auto result = pipeline::run({data / "prism-avm-ctdsa/AVM.nii.gz", nullptr}, params);
+  ASSERT_EQ(result.last_stage, "assembly");
+  nlohmann::json tubes;
+  for (const auto& s : result.stages)
+    if (s.name == "tubes") tubes = s.stats;
+  EXPECT_GE(tubes["junctions_recombined_on_their_triangles_for_tubes"].size(), 1u)
+      << "the path was not exercised: " << tubes.dump();
+  EXPECT_EQ(tubes["junctions_kept_as_triangles_for_tubes"].size(), 0u);
+  const auto whole = mesh::report(*result.mesh, nullptr, {.self_intersections = true});
+  EXPECT_TRUE(whole.closed && whole.manifold && whole.oriented);
+  EXPECT_EQ(whole.genus, 0);
+  EXPECT_EQ(whole.inverted_faces, 0);
+  EXPECT_EQ(whole.self_intersections, 0);
+  EXPECT_GE(whole.quad_ratio, 0.95);
+  EXPECT_LE(whole.angle_deviation_mean, 10.0);
+  std::printf(
+      "AVM.nii.gz, close_notches=on: %zu faces, quad ratio %.3f, mean angle deviation "
+      "%.2f°\n",
+      result.mesh->faces.size(), whole.quad_ratio, whole.angle_deviation_mean);
+}
+
 // AVM.nii.gz at 3 × the voxel size: the remeshing leaves folds that the repair collapses, and
 // a vertex kept by one fold's collapse was collapsed away by the next fold's; the re-test then
 // circulated around the removed vertex for ever (seen in session 12: no end after 12 minutes).
