@@ -11,7 +11,8 @@
 //                        angle deviation and irregular vertices; --coarse X, --smooth N and
 //                        --pair D, --valence W set its coarse_scale, smoothing_iterations,
 //                        max_pair_deviation, valence_weight; --coarse-max N its
-//                        coarse_max_faces (50000), --decimate its decimate_large
+//                        coarse_max_faces (50000), --decimate its decimate_large and
+//                        --decimate-scale X its decimate_scale (1.6)
 //            --write DIR  writes each result mesh as DIR/quads-<first segment>.ply
 //            -v          debug log (the recombination's steps and times)
 //
@@ -258,13 +259,16 @@ int main(int argc, char** argv) {
       args.erase(d);
     }
   }
-  for (const char* option : {"--coarse", "--smooth", "--pair", "--valence", "--coarse-max"})
+  for (const char* option :
+       {"--coarse", "--smooth", "--pair", "--valence", "--coarse-max", "--decimate-scale"})
     for (size_t i = 0; i + 1 < args.size(); ++i)
       if (args[i] == option && recombine) {
         if (args[i] == "--coarse") recombine->coarse_scale = std::stod(args[i + 1]);
         else if (args[i] == "--pair") recombine->max_pair_deviation = std::stod(args[i + 1]);
         else if (args[i] == "--valence") recombine->valence_weight = std::stod(args[i + 1]);
         else if (args[i] == "--coarse-max") recombine->coarse_max_faces = std::stoll(args[i + 1]);
+        else if (args[i] == "--decimate-scale")
+          recombine->decimate_scale = std::stod(args[i + 1]);
         else recombine->smoothing_iterations = std::stoi(args[i + 1]);
         args.erase(args.begin() + long(i), args.begin() + long(i) + 2);
         break;
