@@ -10,6 +10,7 @@
 
 #include <cctype>
 #include <cstdio>
+#include <filesystem>
 #include <map>
 
 namespace angiomesh {
@@ -101,19 +102,26 @@ TEST_P(PipelineOnRealData, DefaultParametersGiveAQuadMeshWithinTheBounds) {
 // vtk-carotid-pcmra: where the front met itself inside the vessel (one bright voxel blocked,
 // (20, 14, 17)) the isosurface has a slit, a fin on which MIQ fails at every edge length and the
 // main junction is recombined. close_notches closes it, and MIQ meshes every junction.
-TEST(PipelineOnCarotid, ClosingTheNotchLetsMiqMeshEveryJunction) {
-  ANGIOMESH_REQUIRE_SHARED_DATA(data);
+// The whole job on `input` with close_notches=on.
+pipeline::Result run_with_notches_closed(const std::filesystem::path& input) {
   pipeline::Params params;
   pipeline::apply(params, "close_notches", "on");
-  const auto result = pipeline::run({data / "vtk-carotid-pcmra/carotid.vtk", nullptr}, params);
+  return pipeline::run({input, nullptr}, params);
+}
+
+// The stats of the stage `name` of a run (null if it did not run).
+nlohmann::json stage_stats(const pipeline::Result& result, const std::string& name) {
+  for (const auto& s : result.stages)
+    if (s.name == name) return s.stats;
+  return nlohmann::json();
+}
+
+TEST(PipelineOnCarotid, ClosingTheNotchLetsMiqMeshEveryJunction) {
+  ANGIOMESH_REQUIRE_SHARED_DATA(data);
+  const auto result = run_with_notches_closed(data / "vtk-carotid-pcmra/carotid.vtk");
   ASSERT_EQ(result.last_stage, "assembly");
-  const auto stage = [&](const std::string& name) {
-    for (const auto& s : result.stages)
-      if (s.name == name) return s.stats;
-    return nlohmann::json();
-  };
-  EXPECT_GE(stage("levelset")["notches_closed"].get<int64_t>(), 1);
-  const auto junctions = stage("junctions");
+  EXPECT_GE(stage_stats(result, "levelset")["notches_closed"].get<int64_t>(), 1);
+  const auto junctions = stage_stats(result, "junctions");
   EXPECT_EQ(junctions["recombined"].get<int64_t>(), 0) << junctions["recombined_junctions"];
   EXPECT_EQ(junctions["kept_as_triangles"].get<int64_t>(), 0);
   const auto whole = mesh::report(*result.mesh, nullptr, {.self_intersections = false});
@@ -132,13 +140,9 @@ TEST(PipelineOnCarotid, ClosingTheNotchLetsMiqMeshEveryJunction) {
 // triangles before (quad ratio 0.947).
 TEST(PipelineOnAvm, JunctionsSentBackForATubeAreRecombined) {
   ANGIOMESH_REQUIRE_SHARED_DATA(data);
-  pipeline::Params params;
-  pipeline::apply(params, "close_notches", "on");
-  const auto result = pipeline::run({data / "prism-avm-ctdsa/AVM.nii.gz", nullptr}, params);
+  const auto result = run_with_notches_closed(data / "prism-avm-ctdsa/AVM.nii.gz");
   ASSERT_EQ(result.last_stage, "assembly");
-  nlohmann::json tubes;
-  for (const auto& s : result.stages)
-    if (s.name == "tubes") tubes = s.stats;
+  const auto tubes = stage_stats(result, "tubes");
   EXPECT_GE(tubes["junctions_recombined_on_their_triangles_for_tubes"].size(), 1u)
       << "the path was not exercised: " << tubes.dump();
   EXPECT_EQ(tubes["junctions_kept_as_triangles_for_tubes"].size(), 0u);
