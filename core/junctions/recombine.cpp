@@ -550,11 +550,15 @@ class Recombiner {
 
     int64_t flips = 0, moves = 0;
     // Edge flips towards valence 6 (4 on an interface): an interior edge whose two triangles
-    // are within 10° of flat flips where that lowers the squared valence excess of its four
+    // fold by less than 30° flips where that lowers the squared valence excess of its four
     // vertices, the new triangles turn by less than kMaxTurn from the old ones and cross none
     // near them. Rounds over the edges in index order until none flips, at most kFlipRounds.
     // (Flips alone made aorta.mha's largest patch pair worse — thinner triangles — the
     // relaxation after them is what pays: corners 11.65° → 10.20°, unpaired 1,753 → 771.)
+    // The fold bound was 10° until session 14: in AVM's curved nidus few edges passed it. At 30°
+    // (the turn check bounds each flip too) the nidus at 1.6 h has 21,812 irregular vertices
+    // instead of 24,705, corners 9.22° instead of 9.59° off 90°, and is 0.877 instead of 0.971 mm
+    // from the patch; 45° and 60° change nothing more.
     const auto excess = [&](Coarse::Vertex_index v, int change) {
       const int target = CGAL::is_border(v, coarse_) ? 4 : 6;
       const int d = int(coarse_.degree(v)) + change - target;
@@ -1682,8 +1686,9 @@ class Recombiner {
   static constexpr int kRelaxRounds = 3;  // of decimate()'s checked relaxation
   static constexpr double kRelaxReach = 0.25;  // × h: how far a relaxed star may leave its vertex
   static constexpr int kFlipRounds = 5;   // of decimate()'s valence flips
-  static const inline double kFlipFlat = std::cos(10 * std::numbers::pi / 180);  // flips only
-                                                                      // where normals are closer
+  static const inline double kFlipFlat =
+      std::cos(30 * std::numbers::pi / 180);  // flips only
+                                              // where normals are closer
 
   const TriMesh& patch_;
   const std::vector<std::vector<int32_t>>& loops_;
