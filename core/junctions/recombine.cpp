@@ -1202,7 +1202,8 @@ class Recombiner {
     const int project_every = exact_split() ? 2 * kProjectEvery : kProjectEvery;
     // A large patch decimated (decimate_large) gets twice the steps: its quads are larger than
     // the patch's triangles, and its vertices have further to go (AVM's nidus at 1.6 h: 9.85° after
-    // 20 steps, 9.59° after 40; at 2h 10.63°, 10.44°, 10.37° after 20, 40, 80).
+    // 20 steps, 9.59° after 40; at 2h 10.63°, 10.44°, 10.37° after 20, 40, 80; with flips up to
+    // 10°).
     const bool decimated_large = decimate_ && int64_t(patch_.n_faces()) > options_.coarse_max_faces;
     const int steps = length_ > 0 ? options_.smoothing_iterations * (decimated_large ? 2 : 1)
                                   : options_.smoothing_iterations * (exact_split() ? 3 : 4) / 2;
@@ -1798,7 +1799,7 @@ JunctionMesh recombine_junction(const TriMesh& patch,
   if (coarse) attempts.insert(attempts.end(), {{first, false}, {0.75 * first, false}});
   // A large patch's decimation keeps every interface edge whole, so a thin vessel's interface
   // needs no kMinCoarseEdges there: AVM's nidus (an interface loop of 5.3 mm) was decimated at
-  // 1.26 h instead of 1.6 h, 246k quads instead of 144k.
+  // 1.26 h instead of 1.6 h, 246k quads instead of ~143k.
   const double decimated_first = coarse ? first : options.decimate_scale * h;
   if (collapse_first)
     attempts.insert(attempts.end(), {{decimated_first, true}, {0.75 * decimated_first, true}});

@@ -56,13 +56,13 @@ struct RecombineOptions {
                                      // (that crosses the walls of one that large: AVM's nidus)
                                      // but recombined on its own triangles (quads of h/2), >= 0
   // Such a patch is first coarsened by edge collapses, flips and a relaxation, each checked for
-  // crossings, to decimate_scale·h: fewer, better quads (AVM's nidus: 144k quads at 9.6° in ~4 s
+  // crossings, to decimate_scale·h: fewer, better quads (AVM's nidus: 143k quads at 9.2° in ~4 s
   // against 393k at 9.7° in ~4 s on its own triangles); the pipeline turns it on
   // (recombine_decimate).
   bool decimate_large = false;
   // The length, × h, such a patch is decimated to, [1, 4]. Not capped by the interfaces' lengths:
-  // the decimation keeps their edges whole. AVM's nidus at 1.4 / 1.6 / 2 h: 189k / 144k / 98k
-  // quads at 9.15° / 9.59° / 10.44° (the pipeline's bound is 10°).
+  // the decimation keeps their edges whole. AVM's nidus at 1.4 / 1.6 / 2 h: 187k / 143k / 97k
+  // quads at 8.88° / 9.22° / 10.30° (the pipeline's bound is 10°).
   double decimate_scale = 1.6;
   bool collapse_fallback = true;  // a patch whose coarse attempts fail is next recombined on its
                                   // own triangles coarsened by collapses (quads of about h), before

@@ -149,7 +149,7 @@ const std::map<std::string, Spec>& specs() {
       {"recombine_decimate",
        {"on | off: patches over recombine_coarse_max_faces are first recombined on their "
         "triangles coarsened by edge collapses, flips and a relaxation, each checked for "
-        "crossings (AVM's nidus: 144k quads instead of 393k); off: on their own triangles "
+        "crossings (AVM's nidus: 143k quads instead of 393k); off: on their own triangles "
         "(quads of h/2)",
         [](Params& p, const std::string& k, const std::string& v) {
           p.recombine_decimate = parse_bool(k, v);
@@ -157,7 +157,7 @@ const std::map<std::string, Spec>& specs() {
       {"recombine_decimate_scale",
        {"1.6, [1, 4]: the edge length, × h, that recombine_decimate coarsens those patches to; "
         "longer gives fewer, larger quads with corners further from 90° (AVM's nidus at 1.4 / "
-        "1.6 / 2: 189k / 144k / 98k quads at 9.2° / 9.6° / 10.4°)",
+        "1.6 / 2: 187k / 143k / 97k quads at 8.9° / 9.2° / 10.3°)",
         [](Params& p, const std::string& k, const std::string& v) {
           p.recombine_decimate_scale = parse_double(k, v, 1, 4);
         }}},
