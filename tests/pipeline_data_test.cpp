@@ -12,6 +12,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <map>
+#include <string>
 
 namespace angiomesh {
 namespace {
@@ -78,25 +79,31 @@ TEST_P(PipelineOnRealData, EveryStageRunsAndTheMeshKeepsItsInvariants) {
   RecordProperty("endpoints", endpoints);
 }
 
+// The bounds of issue 7 on a finished run's mesh: one closed, oriented genus-0 2-manifold, nothing
+// inverted or crossing (the assembly's exact test), quad ratio >= 0.95, mean quad angle deviation
+// <= 10°. Prints the figures under `name`.
+void expect_quad_mesh_within_the_bounds(const pipeline::Result& result, const std::string& name) {
+  ASSERT_EQ(result.last_stage, "assembly") << name;
+  ASSERT_TRUE(result.mesh) << name;
+  const auto whole = mesh::report(*result.mesh, nullptr, {.self_intersections = false});
+  EXPECT_TRUE(whole.closed && whole.manifold && whole.oriented) << name;
+  EXPECT_EQ(whole.components, 1) << name;
+  EXPECT_EQ(whole.genus, 0) << name;
+  EXPECT_EQ(whole.inverted_faces, 0) << name;
+  EXPECT_EQ(result.stages.back().stats["self_intersections"].get<int64_t>(), 0) << name;
+  EXPECT_GE(whole.quad_ratio, 0.95) << name;
+  EXPECT_LE(whole.angle_deviation_mean, 10.0) << name;
+  std::printf("%s: %zu faces, quad ratio %.3f, mean angle deviation %.2f°\n", name.c_str(),
+              result.mesh->faces.size(), whole.quad_ratio, whole.angle_deviation_mean);
+}
+
 // Default parameters (MIQ, patches it cannot mesh recombined into quads): the bounds of issue 7
 // on every real input — quad ratio ≥ 0.95, mean quad angle deviation ≤ 10°, nothing inverted or
 // crossing, one closed genus-0 surface.
 TEST_P(PipelineOnRealData, DefaultParametersGiveAQuadMeshWithinTheBounds) {
   ANGIOMESH_REQUIRE_SHARED_DATA(data);
   const auto result = pipeline::run({data / GetParam(), nullptr}, pipeline::Params{});
-  ASSERT_EQ(result.last_stage, "assembly");
-  ASSERT_TRUE(result.mesh);
-  const auto whole = mesh::report(*result.mesh, nullptr, {.self_intersections = false});
-  EXPECT_TRUE(whole.closed && whole.manifold && whole.oriented) << GetParam();
-  EXPECT_EQ(whole.components, 1) << GetParam();
-  EXPECT_EQ(whole.genus, 0) << GetParam();
-  EXPECT_EQ(whole.inverted_faces, 0) << GetParam();
-  EXPECT_EQ(result.stages.back().stats["self_intersections"].get<int64_t>(), 0) << GetParam();
-  EXPECT_GE(whole.quad_ratio, 0.95) << GetParam();
-  EXPECT_LE(whole.angle_deviation_mean, 10.0) << GetParam();
-  std::printf("%s, default parameters: %zu faces, quad ratio %.3f, mean angle deviation %.2f°\n",
-              GetParam(), result.mesh->faces.size(), whole.quad_ratio,
-              whole.angle_deviation_mean);
+  expect_quad_mesh_within_the_bounds(result, std::string(GetParam()) + ", default parameters");
 }
 
 // vtk-carotid-pcmra: where the front met itself inside the vessel (one bright voxel blocked,
@@ -124,14 +131,7 @@ TEST(PipelineOnCarotid, ClosingTheNotchLetsMiqMeshEveryJunction) {
   const auto junctions = stage_stats(result, "junctions");
   EXPECT_EQ(junctions["recombined"].get<int64_t>(), 0) << junctions["recombined_junctions"];
   EXPECT_EQ(junctions["kept_as_triangles"].get<int64_t>(), 0);
-  const auto whole = mesh::report(*result.mesh, nullptr, {.self_intersections = false});
-  EXPECT_TRUE(whole.closed && whole.manifold && whole.oriented);
-  EXPECT_EQ(whole.genus, 0);
-  EXPECT_EQ(whole.inverted_faces, 0);
-  EXPECT_GE(whole.quad_ratio, 0.95);
-  EXPECT_LE(whole.angle_deviation_mean, 10.0);
-  std::printf("carotid.vtk, close_notches=on: %zu faces, quad ratio %.3f, mean angle deviation "
-              "%.2f°\n", result.mesh->faces.size(), whole.quad_ratio, whole.angle_deviation_mean);
+  expect_quad_mesh_within_the_bounds(result, "carotid.vtk, close_notches=on");
 }
 
 // AVM.nii.gz with close_notches: a tube keeps its triangles (it crosses another tube) and they
@@ -146,17 +146,7 @@ TEST(PipelineOnAvm, JunctionsSentBackForATubeAreRecombined) {
   EXPECT_GE(tubes["junctions_recombined_on_their_triangles_for_tubes"].size(), 1u)
       << "the path was not exercised: " << tubes.dump();
   EXPECT_EQ(tubes["junctions_kept_as_triangles_for_tubes"].size(), 0u);
-  const auto whole = mesh::report(*result.mesh, nullptr, {.self_intersections = true});
-  EXPECT_TRUE(whole.closed && whole.manifold && whole.oriented);
-  EXPECT_EQ(whole.genus, 0);
-  EXPECT_EQ(whole.inverted_faces, 0);
-  EXPECT_EQ(whole.self_intersections, 0);
-  EXPECT_GE(whole.quad_ratio, 0.95);
-  EXPECT_LE(whole.angle_deviation_mean, 10.0);
-  std::printf(
-      "AVM.nii.gz, close_notches=on: %zu faces, quad ratio %.3f, mean angle deviation "
-      "%.2f°\n",
-      result.mesh->faces.size(), whole.quad_ratio, whole.angle_deviation_mean);
+  expect_quad_mesh_within_the_bounds(result, "AVM.nii.gz, close_notches=on");
 }
 
 // AVM.nii.gz at 3 × the voxel size: the remeshing leaves folds that the repair collapses, and
