@@ -1687,9 +1687,8 @@ class Recombiner {
   static constexpr int kRelaxRounds = 3;  // of decimate()'s checked relaxation
   static constexpr double kRelaxReach = 0.25;  // × h: how far a relaxed star may leave its vertex
   static constexpr int kFlipRounds = 5;   // of decimate()'s valence flips
-  static const inline double kFlipFlat =
-      std::cos(30 * std::numbers::pi / 180);  // flips only
-                                              // where normals are closer
+  // decimate()'s flips only where the two triangles' normals are closer than 30°.
+  static const inline double kFlipFlat = std::cos(30 * std::numbers::pi / 180);
 
   const TriMesh& patch_;
   const std::vector<std::vector<int32_t>>& loops_;

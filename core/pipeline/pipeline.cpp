@@ -1251,7 +1251,7 @@ nlohmann::json run_tubes(State& s, const StageContext& ctx, Artifact& artifact) 
       // on its own triangles once: the exact split keeps the patch's own interface vertices, which
       // the tube's triangles meet as they would the patch's triangles. (Before, only a patch whose
       // quads were on collapses got that; with close_notches=on AVM's tube 28 kept its triangles
-      // beside two MIQ junctions, which went back to 13k triangles: quad ratio 0.947. Now 0.986.)
+      // beside two MIQ junctions, which went back to 13k triangles: quad ratio 0.947. Now 0.985.)
       bool quads_again = false;
       const int fallbacks = crossing_demotion ? 2 : 1;
       while (!quads_again && patch.patch && patch.fallbacks < fallbacks) {
