@@ -1611,9 +1611,44 @@ TEST(Recombine, TriesCollapsesBeforeThePatchsOwnTriangles) {
     o.collapse_fallback = fallback;
     const auto r = junctions::recombine_junction(m, loops, o);
     EXPECT_EQ(r.failure, "");
-    EXPECT_EQ(r.stats.attempts, fallback ? 5 : 3);
+    // Coarse at 2h and 1.5h; with the fallback, collapses to both lengths, each then bounded
+    // (every attempt is too far from the patch here); last the patch's own triangles.
+    EXPECT_EQ(r.stats.attempts, fallback ? 7 : 3);
     EXPECT_FALSE(r.stats.collapses) << "the last attempt is on the patch's own triangles";
   }
+}
+
+// A thin finger on a flat patch: decimated to 2h without a bound, its collapses and relaxation
+// moves shorten it a little at a time (each turns its triangles by less than 30°) and the quads
+// end up further than max_hausdorff·h from the patch; the same length with the decimation bounded
+// (decimate_reach) keeps it. Without the bounded retry the patch went to the next, finer length.
+TEST(Recombine, ABoundedDecimationKeepsAThinFinger) {
+  constexpr int n = 60;
+  TriMesh m = flat_square(n);
+  for (auto v : m.vertices()) {
+    auto p = m.point(v);
+    const double r2 = std::pow(p[0] - 0.5, 2) + std::pow(p[1] - 0.5, 2);
+    p[2] = 0.4 * std::exp(-r2 / (2 * 0.03 * 0.03));
+    m.set_point(v, p);
+  }
+  const auto loops = junctions::boundary_loops(m);
+  junctions::RecombineOptions o;
+  o.target_edge_length = 1.14 / n;  // about the square's edge length
+  o.coarse_max_faces = 0;           // the decimation on the patch's own triangles (the nidus's)
+  o.decimate_large = true;
+  o.decimate_scale = 2;
+  const auto r = junctions::recombine_junction(m, loops, o);
+  ASSERT_EQ(r.failure, "");
+  EXPECT_TRUE(r.stats.collapses);
+  EXPECT_EQ(r.stats.attempts, 2) << "unbounded, then bounded at the same length";
+  EXPECT_NEAR(r.stats.edge_length, o.target_edge_length, 1e-12) << "2h coarse, split in two";
+  EXPECT_LE(r.stats.hausdorff, o.max_hausdorff * o.target_edge_length);
+  const auto rep = mesh::report(mesh::to_soup(r.mesh), nullptr, {true});
+  EXPECT_EQ(rep.self_intersections, 0);
+  EXPECT_EQ(rep.inverted_faces, 0);
+  std::printf("[ junctions ] finger: %lld quads, Hausdorff %.3f h, angle deviation %.2f°\n",
+              (long long)r.stats.quads, r.stats.hausdorff / o.target_edge_length,
+              rep.angle_deviation_mean);
 }
 
 // rest_near (stage 8's remedy for quads that cross another piece): on the patch's own triangles
@@ -1734,6 +1769,11 @@ TEST(Recombine, RejectsBadInput) {
   bad = o;
   bad.decimate_scale = 4.5;
   EXPECT_THROW(junctions::recombine_junction(m, loops, bad), InvalidInput) << "decimate_scale";
+  for (const double reach : {0.0, 2.0}) {
+    bad = o;
+    bad.decimate_reach = reach;
+    EXPECT_THROW(junctions::recombine_junction(m, loops, bad), InvalidInput) << "decimate_reach";
+  }
   bad = o;
   bad.smoothing_iterations = -1;
   EXPECT_THROW(junctions::recombine_junction(m, loops, bad), InvalidInput) << "smoothing";

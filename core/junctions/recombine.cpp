@@ -21,6 +21,7 @@
 #include <chrono>
 #include <cmath>
 #include <complex>
+#include <cstdlib>
 #include <limits>
 #include <map>
 #include <numbers>
@@ -95,6 +96,9 @@ void check_options(const RecombineOptions& o) {
   if (!(o.decimate_scale >= 1 && o.decimate_scale <= 4))
     throw InvalidInput("junctions",
                        "decimate_scale " + std::to_string(o.decimate_scale) + " is outside [1, 4]");
+  if (!(o.decimate_reach > 0 && o.decimate_reach <= 1.5))
+    throw InvalidInput(
+        "junctions", "decimate_reach " + std::to_string(o.decimate_reach) + " is outside (0, 1.5]");
   if (o.remeshing_iterations < 1 || o.remeshing_iterations > 20)
     throw InvalidInput("junctions", "remeshing_iterations " +
                                         std::to_string(o.remeshing_iterations) +
@@ -150,9 +154,15 @@ class Recombiner {
  public:
   Recombiner(const TriMesh& patch, const std::vector<std::vector<int32_t>>& loops,
              const RecombineOptions& options, const mesh::TriangleTree& tree, double coarse_length,
-             bool large)
-      : patch_(patch), loops_(loops), options_(options), tree_(tree), length_(coarse_length),
-        large_(large), decimate_(large && coarse_length > 0) {
+             bool large, bool bounded = false)
+      : patch_(patch),
+        loops_(loops),
+        options_(options),
+        tree_(tree),
+        length_(coarse_length),
+        large_(large),
+        decimate_(large && coarse_length > 0),
+        bounded_(bounded) {
     for (const auto& loop : loops) {
       std::vector<Vector3d> points;
       for (int32_t v : loop) points.push_back(to_eigen(patch.point(OpenMesh::VertexHandle(v))));
@@ -160,6 +170,9 @@ class Recombiner {
     }
   }
   Recombiner(const Recombiner&) = delete;  // local_ refers to this object
+  // After run(): whether the result failed only by being further than max_hausdorff·h from the
+  // patch.
+  bool too_far() const { return too_far_; }
   Recombiner& operator=(const Recombiner&) = delete;
 
   JunctionMesh run() {
@@ -503,10 +516,52 @@ class Recombiner {
         }
       });
     };
+    // Bounded (bounded_): each vertex stands for the patch's points collapsed into it, its own
+    // first, and a collapse must keep every one of them, of both ends, within decimate_reach·h of
+    // the triangles around the kept end (an error-bounded simplification); so must a relaxation
+    // move. Unbounded, a thin stub or a spike can be eaten one collapse at a time, each turning
+    // its triangles by little: aorta.mha's largest patch at 2h came out 2.49 mm from the patch,
+    // over max_hausdorff, at every coarse length.
+    std::vector<std::vector<Vector3d>> stands_for(bounded_ ? coarse_.number_of_vertices() : 0);
+    for (auto v : coarse_.vertices())
+      if (bounded_) stands_for[v.idx()].push_back(point(v));
+    const double reach2 = std::pow(options_.decimate_reach * options_.target_edge_length, 2);
+    std::vector<std::array<Vector3d, 3>> fan;
+    const auto all_within_reach = [&](const std::vector<Vector3d>& points) {
+      for (const Vector3d& x : points) {
+        bool near_one = false;
+        for (const auto& t : fan)
+          if ((mesh::closest_on_triangle(x, t[0], t[1], t[2]) - x).squaredNorm() <= reach2) {
+            near_one = true;
+            break;
+          }
+        if (!near_one) return false;
+      }
+      return true;
+    };
+    // The triangles around q once p → q has collapsed.
+    const auto fan_after = [&](Halfedge pq) {
+      const auto p = coarse_.source(pq), q = coarse_.target(pq);
+      const auto gone0 = coarse_.face(pq), gone1 = coarse_.face(coarse_.opposite(pq));
+      fan.clear();
+      for (const auto around : {coarse_.opposite(pq), pq})
+        for (auto f : CGAL::faces_around_target(around, coarse_)) {
+          if (f == Coarse::null_face() || f == gone0 || f == gone1) continue;
+          std::array<Vector3d, 3> t;
+          size_t k = 0;
+          for (auto v : CGAL::vertices_around_face(coarse_.halfedge(f), coarse_))
+            t[k++] = point(v == p ? q : v);
+          fan.push_back(t);
+        }
+    };
     // Whether p → q (p removed, q kept where it is) passes every test but the link condition.
     const auto acceptable = [&](Halfedge pq) {
       if (CGAL::is_border(coarse_.source(pq), coarse_)) return false;
-      return collapse_keeps_apart(pq, min_turn, longest2, near);
+      if (!collapse_keeps_apart(pq, min_turn, longest2, near)) return false;
+      if (!bounded_) return true;
+      fan_after(pq);
+      return all_within_reach(stands_for[coarse_.source(pq).idx()]) &&
+             all_within_reach(stands_for[coarse_.target(pq).idx()]);
     };
 
     using Entry = std::pair<double, uint32_t>;  // squared length, edge
@@ -531,13 +586,19 @@ class Recombiner {
         }
       }
       if (best == Halfedge()) continue;
-      const auto q = coarse_.target(best);
+      const auto p = coarse_.source(best), q = coarse_.target(best);
       const auto keep = coarse_.point(q);
       for (const auto h : {best, coarse_.opposite(best)})  // the edge's triangles go
         if (!coarse_.is_border(h)) unfile(coarse_.face(h));
       // collapse_edge removes the source of the edge's own halfedge: point the kept one at q.
       const auto kept = CGAL::Euler::collapse_edge(e, coarse_);
       coarse_.point(kept) = keep;
+      if (bounded_) {
+        auto& merged = stands_for[kept.idx()];
+        auto& other = stands_for[(kept == p ? q : p).idx()];
+        merged.insert(merged.end(), other.begin(), other.end());
+        other = {};
+      }
       ++collapses;
       for (auto f : CGAL::faces_around_target(coarse_.halfedge(kept), coarse_))
         if (f != Coarse::null_face()) file(f);
@@ -649,8 +710,18 @@ class Recombiner {
                                                            point(coarse_.target(coarse_.next(h)))) -
                                  p).norm());
         }
-        // A vertex on a ridge or a tip stays: the moved star must still pass close to it.
+        // A vertex on a ridge or a tip stays: the moved star must still pass close to it, and
+        // to the points collapsed into it.
         keep = keep && left <= kRelaxReach * options_.target_edge_length;
+        if (keep && bounded_) {
+          fan.clear();
+          for (auto f : star) {
+            const auto h = coarse_.halfedge(f);
+            fan.push_back({point(coarse_.source(h)), point(coarse_.target(h)),
+                           point(coarse_.target(coarse_.next(h)))});
+          }
+          keep = all_within_reach(stands_for[v.idx()]);
+        }
         keep = keep && star_crosses_nothing(star, box, near);
         if (!keep) {
           coarse_.point(v) = K::Point_3(p.x(), p.y(), p.z());
@@ -1632,9 +1703,11 @@ class Recombiner {
     // Coarse triangles 2h long cut off what is narrower than they are (a spike, a short stub):
     // such a result is not kept where a finer attempt follows (the last attempt, on the patch's
     // own triangles, keeps whatever it gets).
-    if (length_ > 0 && s.hausdorff > options_.max_hausdorff * options_.target_edge_length)
+    if (length_ > 0 && s.hausdorff > options_.max_hausdorff * options_.target_edge_length) {
+      too_far_ = true;
       fail(fmt::format("the quads are {:.3g} mm from the patch, over max_hausdorff = {:g}·h",
                        s.hausdorff, options_.max_hausdorff));
+    }
   }
 
   // The two-sided distance between the quads and the patch, sampled at the vertices of each
@@ -1697,6 +1770,8 @@ class Recombiner {
   const double length_;
   const bool large_;     // over coarse_max_faces: the split is exact (exact_split())
   const bool decimate_;  // coarsen by collapses alone (decimate()), not CGAL's remeshing
+  const bool bounded_;   // decimate() keeps the removed points within decimate_reach·h
+  bool too_far_ = false;                       // check() failed on max_hausdorff alone
   std::vector<Polyline> polylines_;            // per interface
   Coarse coarse_;
   std::vector<Vector3d> face_normal_;          // per coarse face, area-weighted
@@ -1793,6 +1868,10 @@ JunctionMesh recombine_junction(const TriMesh& patch,
   // Each attempt: the coarse length (0: the patch's own triangles) and whether it runs on the
   // patch's own triangles with an exact split (Recombiner's `large`; with a length, coarsened by
   // collapses), not on CGAL's remeshing.
+  // A decimation whose quads came out too far from the patch (it ate a spike or a stub) is tried
+  // again at the same length with its collapses bounded (decimate_reach): only then, since the
+  // bound costs quads and corners where nothing was eaten (AVM's nidus: 147k quads at 9.54°
+  // against 143k at 9.40° in the whole job).
   std::vector<std::pair<double, bool>> attempts;
   const bool collapse_first = coarse ? options.collapse_fallback : options.decimate_large;
   if (coarse) attempts.insert(attempts.end(), {{first, false}, {0.75 * first, false}});
@@ -1806,19 +1885,28 @@ JunctionMesh recombine_junction(const TriMesh& patch,
   for (const auto& [length, collapses] : attempts) {
     if (length > 0 && length < (collapses ? decimated_first : first) && length < kMinSecond * h)
       continue;
-    ++attempt;
-    result = Recombiner(patch, loops, options, tree, length, collapses).run();
-    result.stats.attempts = attempt;
-    result.stats.edge_length = (length > 0 ? length : h) / 2;
-    result.stats.mesher = "recombined";
-    result.stats.collapses = collapses && length > 0;
+    const bool decimated = collapses && length > 0;
+    bool too_far = false;
+    for (const bool bounded : {false, true}) {
+      if (bounded && !(decimated && too_far)) break;
+      ++attempt;
+      Recombiner recombiner(patch, loops, options, tree, length, collapses, bounded);
+      result = recombiner.run();
+      too_far = recombiner.too_far();
+      result.stats.attempts = attempt;
+      result.stats.edge_length = (length > 0 ? length : h) / 2;
+      result.stats.mesher = "recombined";
+      result.stats.collapses = decimated;
+      if (result.failure.empty()) break;
+      spdlog::debug("junctions: recombination of a {}-face patch at coarse length {:.3g} mm{}: {}",
+                    patch.n_faces(), length, bounded ? ", collapses bounded" : "", result.failure);
+      failures += (failures.empty() ? "" : "; ") +
+                  (length > 0 ? fmt::format("at coarse length {:.3g} mm{}: {}", length,
+                                            bounded ? " (collapses bounded)" : "", result.failure)
+                              : "on the patch's own triangles: " + result.failure);
+      result.failure = failures;
+    }
     if (result.failure.empty()) break;
-    spdlog::debug("junctions: recombination of a {}-face patch at coarse length {:.3g} mm: {}",
-                  patch.n_faces(), length, result.failure);
-    failures += (failures.empty() ? "" : "; ") +
-                (length > 0 ? fmt::format("at coarse length {:.3g} mm: {}", length, result.failure)
-                            : "on the patch's own triangles: " + result.failure);
-    result.failure = failures;
   }
   result.stats.seconds =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();

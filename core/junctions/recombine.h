@@ -64,6 +64,12 @@ struct RecombineOptions {
   // the decimation keeps their edges whole. AVM's nidus at 1.4 / 1.6 / 2 h: 187k / 143k / 97k
   // quads at 8.88° / 9.22° / 10.30° (the pipeline's bound is 10°).
   double decimate_scale = 1.6;
+  // A decimation whose quads come out further than max_hausdorff·h from the patch is tried again
+  // at the same length with every collapse and relaxation move keeping the patch points it
+  // removed within decimate_reach·h of the triangles around the kept vertex, (0, 1.5]. (aorta.mha's
+  // largest patch at 2h: 2.49 mm from the patch unbounded, 0.94 mm bounded; 13k quads instead of
+  // 21k at 1.5h.)
+  double decimate_reach = 0.35;
   bool collapse_fallback = true;  // a patch whose coarse attempts fail is next recombined on its
                                   // own triangles coarsened by collapses (quads of about h), before
                                   // its own triangles themselves (quads of h/2)
