@@ -1618,6 +1618,41 @@ TEST(Recombine, TriesCollapsesBeforeThePatchsOwnTriangles) {
   }
 }
 
+// The attempts' schedule. A small patch: coarse remeshing at 2h (capped so that its shortest
+// interface gets 6 coarse edges, not below h) and ¾ of it, then collapses at the longer of that
+// and decimate_scale·h (the decimation keeps every interface vertex: no cap), and ¾ of it while
+// over 1.2 h, then its own triangles. A large one: collapses only, then its own triangles split
+// exactly.
+TEST(Recombine, AttemptsTheCoarseLengthsInOrder) {
+  using Attempts = std::vector<std::pair<double, bool>>;
+  junctions::RecombineOptions o;
+  o.target_edge_length = 1;
+  o.decimate_large = true;
+  const auto close = [](const Attempts& got, const Attempts& want) {
+    bool same = got.size() == want.size();
+    for (size_t i = 0; same && i < got.size(); ++i)
+      same = std::abs(got[i].first - want[i].first) < 1e-12 && got[i].second == want[i].second;
+    return same;
+  };
+  EXPECT_TRUE(close(junctions::detail::recombine_attempts(1000, 100, o),
+                    {{2, false}, {1.5, false}, {2, true}, {1.5, true}, {0, false}}))
+      << "a wide patch";
+  EXPECT_TRUE(close(junctions::detail::recombine_attempts(1000, 7.92, o),
+                    {{1.32, false}, {1.6, true}, {1.2, true}, {0, false}}))
+      << "carotid's main patch: the coarse length capped at 1.32 h, its collapses not";
+  EXPECT_TRUE(close(junctions::detail::recombine_attempts(1000, 3, o),
+                    {{1, false}, {1.6, true}, {1.2, true}, {0, false}}))
+      << "a thin interface: coarse at h";
+  EXPECT_TRUE(close(junctions::detail::recombine_attempts(100000, 5.3, o),
+                    {{1.6, true}, {1.2, true}, {0, true}}))
+      << "a large patch (AVM's nidus)";
+  o.collapse_fallback = false;
+  o.decimate_large = false;
+  EXPECT_TRUE(close(junctions::detail::recombine_attempts(1000, 100, o),
+                    {{2, false}, {1.5, false}, {0, false}}));
+  EXPECT_TRUE(close(junctions::detail::recombine_attempts(100000, 100, o), {{0, true}}));
+}
+
 // A thin finger on a flat patch: decimated to 2h without a bound, its collapses and relaxation
 // moves shorten it a little at a time (each turns its triangles by less than 30°) and the quads
 // end up further than max_hausdorff·h from the patch; the same length with the decimation bounded

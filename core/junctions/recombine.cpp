@@ -1830,6 +1830,48 @@ Vector3d rim_triangle_centre(const Vector3d& b, const Vector3d& b_next, const Ve
   return best;
 }
 
+std::vector<std::pair<double, bool>> recombine_attempts(int64_t faces, double shortest_loop,
+                                                        const RecombineOptions& options) {
+  const double h = options.target_edge_length;
+  // A thin vessel's interface gets at least kMinCoarseEdges coarse edges (2× as many quads).
+  constexpr double kMinCoarseEdges = 6;
+  const double first =
+      std::max(h, std::min(options.coarse_scale * h, shortest_loop / kMinCoarseEdges));
+  // Coarse triangles at `first`, then (where walls closer than a coarse edge made the coarse
+  // triangles cross or the split quads fold) at ¾ of it if that is still over kMinSecond·h, then
+  // the patch's own triangles coarsened by collapses to two lengths in the same way (no
+  // remeshing, so no new triangle reaches across a gap; quads of about h, corners further off
+  // 90°), else the patch's own triangles as the coarse ones (0: they do not cross each other, and
+  // their quads come out h/2). On aorta.mha a 25k-triangle patch of touching vessels crossed
+  // itself at both coarse lengths; its collapses to 1.63 mm gave 27,167 faces in all and a
+  // Hausdorff distance of 1.06 mm, against 58,921 faces and 1.18 mm on its own triangles.
+  constexpr double kMinSecond = 1.2;
+  const bool coarse = faces <= options.coarse_max_faces;
+  const bool collapse_first = coarse ? options.collapse_fallback : options.decimate_large;
+  // A decimation keeps every interface vertex, so a thin vessel's interface needs no
+  // kMinCoarseEdges there: AVM's nidus (an interface loop of 5.3 mm) was decimated at 1.26 h
+  // instead of 1.6 h, 246k quads instead of ~143k. A smaller patch's collapse fallback keeps the
+  // coarse length where that is longer (2h), else goes to decimate_scale·h: carotid's main patch
+  // (a 7.9 mm loop) at 1.32 h gave 4,002 quads, at 1.6 h 2,544; whole carotid 4,416 → 2,968
+  // faces, AVM 245,388 → 240,550.
+  const double decimated_first = std::max(coarse ? first : 0.0, options.decimate_scale * h);
+  std::vector<std::pair<double, bool>> attempts;
+  const auto add = [&](double length, double from, bool collapses) {
+    if (length < from && length < kMinSecond * h) return;  // ¾ of it, below kMinSecond·h
+    attempts.emplace_back(length, collapses);
+  };
+  if (coarse) {
+    add(first, first, false);
+    add(0.75 * first, first, false);
+  }
+  if (collapse_first) {
+    add(decimated_first, decimated_first, true);
+    add(0.75 * decimated_first, decimated_first, true);
+  }
+  attempts.emplace_back(0.0, !coarse);
+  return attempts;
+}
+
 }  // namespace detail
 
 JunctionMesh recombine_junction(const TriMesh& patch,
@@ -1839,8 +1881,6 @@ JunctionMesh recombine_junction(const TriMesh& patch,
   check_options(options);
   check_patch(patch, loops);
   const double h = options.target_edge_length;
-  // A thin vessel's interface gets at least kMinCoarseEdges coarse edges (2× as many quads).
-  constexpr double kMinCoarseEdges = 6;
   double shortest = std::numeric_limits<double>::infinity();
   for (const auto& loop : loops) {
     double length = 0;
@@ -1850,41 +1890,16 @@ JunctionMesh recombine_junction(const TriMesh& patch,
                     .norm();
     shortest = std::min(shortest, length);
   }
-  const double first = std::max(h, std::min(options.coarse_scale * h, shortest / kMinCoarseEdges));
   const mesh::TriangleTree tree(mesh::to_soup(patch));
   JunctionMesh result;
   std::string failures;
   int attempt = 0;
-  // Coarse triangles at `first`, then (where walls closer than a coarse edge made the coarse
-  // triangles cross or the split quads fold) at ¾ of it if that is still over kMinSecond·h, then
-  // the patch's own triangles coarsened by collapses to the same two lengths (no remeshing, so no
-  // new triangle reaches across a gap; quads of about h, corners further off 90°), else the
-  // patch's own triangles as the coarse ones (0: they do not cross each other, and their quads
-  // come out h/2). On aorta.mha a 25k-triangle patch of touching vessels crossed itself at both
-  // coarse lengths; its collapses to 1.63 mm give 27,167 faces in all and a Hausdorff distance of
-  // 1.06 mm, against 58,921 faces and 1.18 mm on its own triangles.
-  constexpr double kMinSecond = 1.2;
-  const bool coarse = int64_t(patch.n_faces()) <= options.coarse_max_faces;
-  // Each attempt: the coarse length (0: the patch's own triangles) and whether it runs on the
-  // patch's own triangles with an exact split (Recombiner's `large`; with a length, coarsened by
-  // collapses), not on CGAL's remeshing.
   // A decimation whose quads came out too far from the patch (it ate a spike or a stub) is tried
   // again at the same length with its collapses bounded (decimate_reach): only then, since the
-  // bound costs quads and corners where nothing was eaten (AVM's nidus: 147k quads at 9.54°
-  // against 143k at 9.40° in the whole job).
-  std::vector<std::pair<double, bool>> attempts;
-  const bool collapse_first = coarse ? options.collapse_fallback : options.decimate_large;
-  if (coarse) attempts.insert(attempts.end(), {{first, false}, {0.75 * first, false}});
-  // A large patch's decimation keeps every interface edge whole, so a thin vessel's interface
-  // needs no kMinCoarseEdges there: AVM's nidus (an interface loop of 5.3 mm) was decimated at
-  // 1.26 h instead of 1.6 h, 246k quads instead of ~143k.
-  const double decimated_first = coarse ? first : options.decimate_scale * h;
-  if (collapse_first)
-    attempts.insert(attempts.end(), {{decimated_first, true}, {0.75 * decimated_first, true}});
-  attempts.emplace_back(0.0, !coarse);
-  for (const auto& [length, collapses] : attempts) {
-    if (length > 0 && length < (collapses ? decimated_first : first) && length < kMinSecond * h)
-      continue;
+  // bound costs quads and corners where nothing was eaten (AVM with every decimation bounded:
+  // 251,756 faces at 9.54° and 0.995 mm against 245,388 at 9.40° and 0.881 mm).
+  for (const auto& [length, collapses] :
+       detail::recombine_attempts(int64_t(patch.n_faces()), shortest, options)) {
     const bool decimated = collapses && length > 0;
     bool too_far = false;
     for (const bool bounded : {false, true}) {

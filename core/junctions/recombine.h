@@ -36,6 +36,7 @@
 #include <array>
 #include <cstdint>
 #include <memory>
+#include <utility>
 #include <vector>
 
 namespace angiomesh::junctions {
@@ -113,6 +114,15 @@ Eigen::Vector3d rim_triangle_centre(const Eigen::Vector3d& b, const Eigen::Vecto
 double rim_triangle_split_jacobian(const Eigen::Vector3d& b, const Eigen::Vector3d& b_next,
                                    const Eigen::Vector3d& y, const Eigen::Vector3d& c,
                                    const Eigen::Vector3d& n);
+
+// The attempts recombine_junction makes, in order, on a patch of `faces` triangles whose shortest
+// interface loop is `shortest_loop` mm long: each the coarse length in mm (0: the patch's own
+// triangles) and whether it runs on the patch's own triangles with an exact split (with a length,
+// decimated by collapses) rather than on CGAL's coarse remeshing. A decimation that comes out
+// too far from the patch is retried at its length, bounded (decimate_reach); that retry is not
+// listed.
+std::vector<std::pair<double, bool>> recombine_attempts(int64_t faces, double shortest_loop,
+                                                        const RecombineOptions& options);
 
 }  // namespace detail
 
