@@ -21,7 +21,6 @@
 #include <chrono>
 #include <cmath>
 #include <complex>
-#include <cstdlib>
 #include <limits>
 #include <map>
 #include <numbers>
@@ -170,10 +169,11 @@ class Recombiner {
     }
   }
   Recombiner(const Recombiner&) = delete;  // local_ refers to this object
+  Recombiner& operator=(const Recombiner&) = delete;
+
   // After run(): whether the result failed only by being further than max_hausdorff·h from the
   // patch.
   bool too_far() const { return too_far_; }
-  Recombiner& operator=(const Recombiner&) = delete;
 
   JunctionMesh run() {
     const auto t0 = std::chrono::steady_clock::now();
@@ -1844,7 +1844,8 @@ std::vector<std::pair<double, bool>> recombine_attempts(int64_t faces, double sh
   // 90°), else the patch's own triangles as the coarse ones (0: they do not cross each other, and
   // their quads come out h/2). On aorta.mha a 25k-triangle patch of touching vessels crossed
   // itself at both coarse lengths; its collapses to 1.63 mm gave 27,167 faces in all and a
-  // Hausdorff distance of 1.06 mm, against 58,921 faces and 1.18 mm on its own triangles.
+  // Hausdorff distance of 1.06 mm, against 58,921 faces and 1.18 mm on its own triangles (since
+  // session 15, bounded collapses to 2.17 mm: 18,366 faces, 0.954 mm).
   constexpr double kMinSecond = 1.2;
   const bool coarse = faces <= options.coarse_max_faces;
   const bool collapse_first = coarse ? options.collapse_fallback : options.decimate_large;
