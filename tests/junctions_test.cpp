@@ -1653,6 +1653,30 @@ TEST(Recombine, AttemptsTheCoarseLengthsInOrder) {
   EXPECT_TRUE(close(junctions::detail::recombine_attempts(100000, 100, o), {{0, true}}));
 }
 
+// Walls closer than a coarse edge (a sphere with a hole flattened to 5 % of its height: two sheets
+// close together, like vessels lying against each other): the quads of CGAL's coarse triangles
+// at 2h cross, and the patch goes straight to the decimation instead of being remeshed again at
+// 1.5 h.
+TEST(Recombine, CoarseTrianglesThatCrossGoStraightToTheDecimation) {
+  TriMesh m = sphere_with_holes(4, {Vector3d(1, 0, 0)}, 0.5);
+  for (auto v : m.vertices()) {
+    auto p = m.point(v);
+    p[2] *= 0.05;
+    m.set_point(v, p);
+  }
+  const auto loops = junctions::boundary_loops(m);
+  junctions::RecombineOptions o;
+  o.target_edge_length =
+      2 * mean_edge_length(m);  // coarse triangles of 4 edges: wider than the gap
+  const auto r = junctions::recombine_junction(m, loops, o);
+  ASSERT_EQ(r.failure, "");
+  EXPECT_TRUE(r.stats.collapses);
+  EXPECT_EQ(r.stats.attempts, 2) << "coarse at 2h, then decimated at 2h";
+  const auto rep = mesh::report(mesh::to_soup(r.mesh), nullptr, {true});
+  EXPECT_EQ(rep.self_intersections, 0);
+  EXPECT_EQ(rep.inverted_faces, 0);
+}
+
 // A thin finger on a flat patch: decimated to 2h without a bound, its collapses and relaxation
 // moves shorten it a little at a time (each turns its triangles by less than 30°) and the quads
 // end up further than max_hausdorff·h from the patch; the same length with the decimation bounded

@@ -172,8 +172,9 @@ class Recombiner {
   Recombiner& operator=(const Recombiner&) = delete;
 
   // After run(): whether the result failed only by being further than max_hausdorff·h from the
-  // patch.
+  // patch, or by crossing itself.
   bool too_far() const { return too_far_; }
+  bool crossed() const { return crossed_; }
 
   JunctionMesh run() {
     const auto t0 = std::chrono::steady_clock::now();
@@ -191,8 +192,10 @@ class Recombiner {
     // crossing itself in more than kMaxCoarseCrossings of its faces is given up at once.
     if (out_.failure.empty() && length_ > 0)
       if (const auto pairs = mesh::self_intersecting_pairs(coarse_soup());
-          double(pairs.size()) > kMaxCoarseCrossings * double(coarse_.number_of_faces()))
+          double(pairs.size()) > kMaxCoarseCrossings * double(coarse_.number_of_faces())) {
+        crossed_ = true;
         fail(std::to_string(pairs.size()) + " pairs of coarse triangles cross each other");
+      }
     if (out_.failure.empty()) locate_boundary();
     if (out_.failure.empty()) pair_triangles();
     if (out_.failure.empty()) split();
@@ -1431,9 +1434,11 @@ class Recombiner {
         spdlog::debug("junctions: recombination at {:.3g} mm: {} crossing pairs after {} rounds "
                       "({} vertex steps)", length_, pairs.size(), round, crossing_moves_);
       if (pairs.empty()) return;
-      if (round == kCrossingRounds)
+      if (round == kCrossingRounds) {
+        crossed_ = true;
         return fail(std::to_string(pairs.size()) + " pairs of quads cross each other (vessels "
                     "closer than the quads' sagitta)");
+      }
       std::vector<PolyMesh::VertexHandle> moving;
       for (const auto& [a, b] : pairs)
         for (const int32_t f : {a, b}) {
@@ -1772,6 +1777,7 @@ class Recombiner {
   const bool decimate_;  // coarsen by collapses alone (decimate()), not CGAL's remeshing
   const bool bounded_;   // decimate() keeps the removed points within decimate_reach·h
   bool too_far_ = false;                       // check() failed on max_hausdorff alone
+  bool crossed_ = false;                       // the coarse triangles or the quads crossed
   std::vector<Polyline> polylines_;            // per interface
   Coarse coarse_;
   std::vector<Vector3d> face_normal_;          // per coarse face, area-weighted
@@ -1899,9 +1905,16 @@ JunctionMesh recombine_junction(const TriMesh& patch,
   // again at the same length with its collapses bounded (decimate_reach): only then, since the
   // bound costs quads and corners where nothing was eaten (AVM with every decimation bounded:
   // 251,756 faces at 9.54° and 0.995 mm against 245,388 at 9.40° and 0.881 mm).
+  // Coarse triangles that crossed each other (walls closer than a coarse edge: vessels against
+  // each other) are not remeshed again at ¾ of the length, since the walls are closer than that
+  // too; the decimation, which crosses nothing, goes next. (aorta.mha with close_notches=on: its
+  // 28k-triangle patch crossed at 2h and passed at 1.5 h with 23,882 quads, 1.254 mm from the
+  // patch; decimated at 2h instead, the whole mesh has 17,530 faces at 0.954 mm, against 26,097.)
+  bool remeshing_crossed = false;
   for (const auto& [length, collapses] :
        detail::recombine_attempts(int64_t(patch.n_faces()), shortest, options)) {
     const bool decimated = collapses && length > 0;
+    if (!collapses && length > 0 && remeshing_crossed) continue;
     bool too_far = false;
     for (const bool bounded : {false, true}) {
       if (bounded && !(decimated && too_far)) break;
@@ -1909,6 +1922,7 @@ JunctionMesh recombine_junction(const TriMesh& patch,
       Recombiner recombiner(patch, loops, options, tree, length, collapses, bounded);
       result = recombiner.run();
       too_far = recombiner.too_far();
+      remeshing_crossed = remeshing_crossed || (!collapses && length > 0 && recombiner.crossed());
       result.stats.attempts = attempt;
       result.stats.edge_length = (length > 0 ? length : h) / 2;
       result.stats.mesher = "recombined";
