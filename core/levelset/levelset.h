@@ -78,7 +78,8 @@ std::vector<Eigen::Vector3i> validate_seeds(const Volume& normalized,
 Eigen::Vector3i automatic_seed(const Volume& normalized, const Options& options = {},
                                const StageContext& context = {});
 
-// Notches (Options::close_notches, off by default). Where the front met itself inside a vessel
+// Notches (Options::close_notches, off by default here; the pipeline turns it on, its parameter
+// close_notches). Where the front met itself inside a vessel
 // (noise leaves a few bright voxels late, and the front wraps around them) topology control
 // blocks a bright voxel and the isosurface gets a slit there: two sheets 2·(1 − cut_fraction)
 // voxels apart, a fin the later stages must follow (vtk-carotid-pcmra: MIQ failed on the patch

@@ -67,7 +67,7 @@ const std::map<std::string, Spec>& specs() {
           p.cost_min = parse_double(k, v, 1e-9, 1.0);
         }}},
       {"close_notches",
-       {"off, on|off: close the slits topology control leaves where the front met itself inside "
+       {"on, on|off: close the slits topology control leaves where the front met itself inside "
         "bright vessel (levelset/levelset.h)",
         [](Params& p, const std::string& k, const std::string& v) {
           p.close_notches = parse_bool(k, v);

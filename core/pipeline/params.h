@@ -26,8 +26,8 @@ struct Params {
   std::vector<Seed> seeds;                 // empty: automatic seed (levelset/seeds.h)
   std::optional<double> level;             // arrival time t of the isosurface; nullopt = auto
   double cost_min = 1e-3;                  // lower clamp of the fast-marching cost, > 0
-  bool close_notches = false;              // levelset: close blocked voxels walled in by bright
-                                           // voxels (levelset/levelset.h)
+  bool close_notches = true;               // levelset: close blocked voxels walled in by bright
+                                           // voxels (levelset/levelset.h; on since session 15)
   std::optional<double> target_edge_length;  // mm; nullopt = auto from the voxel spacing
   int smoothing_iterations = 3;            // conditioning smoothing passes, 0..100
   double prune_factor = 1.0;               // skeleton branches shorter than factor*radius are pruned
