@@ -46,6 +46,7 @@ nlohmann::json compare_with_itk(const Volume& normalized,
   levelset::Options options;
   options.level = level;
   options.cost_min = params.cost_min;
+  options.close_notches = params.close_notches;  // as the pipeline runs the stage
   double ours_seconds = 1e300;
   int64_t ours_conquered = 0, ours_pops = 0;
   for (int n = 0; n < repeat; ++n) {
