@@ -6,6 +6,8 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <array>
 #include <map>
 #include <string>
 
@@ -99,6 +101,78 @@ TEST(Assembly, ReportsTheDistanceToTheReference) {
   const auto r = assembly::run(cube_points(), {piece({0, 1, 2, 3, 4, 5}, 0, 1, true)}, reference);
   ASSERT_TRUE(r.report.distance);
   EXPECT_LT(r.report.distance->hausdorff, 1e-12);
+}
+
+// The unit cube's surface in n×n quads per side, outward.
+PolygonSoup subdivided_cube(int n) {
+  PolygonSoup soup;
+  std::map<std::array<int, 3>, int32_t> index;  // grid coordinates (0..n) -> vertex
+  auto vertex = [&](std::array<int, 3> c) {
+    auto [it, added] = index.try_emplace(c, int32_t(soup.points.size()));
+    if (added) soup.points.emplace_back(double(c[0]) / n, double(c[1]) / n, double(c[2]) / n);
+    return it->second;
+  };
+  for (int axis = 0; axis < 3; ++axis)
+    for (const int side : {0, n}) {
+      const int u = (axis + 1) % 3, w = (axis + 2) % 3;
+      for (int i = 0; i < n; ++i)
+        for (int j = 0; j < n; ++j) {
+          std::vector<int32_t> q;
+          for (const auto [di, dj] : {std::pair{0, 0}, {1, 0}, {1, 1}, {0, 1}}) {
+            std::array<int, 3> c{};
+            c[size_t(axis)] = side;
+            c[size_t(u)] = i + di;
+            c[size_t(w)] = j + dj;
+            q.push_back(vertex(c));
+          }
+          // (u, w, axis) is right-handed: counter-clockwise about +axis; reversed on the low side.
+          if (side == 0) std::reverse(q.begin(), q.end());
+          soup.faces.push_back(q);
+        }
+    }
+  return soup;
+}
+
+assembly::Piece piece_of(const PolygonSoup& soup) {
+  assembly::Piece p;
+  for (const auto& q : soup.points) {
+    p.mesh.add_vertex({q.x(), q.y(), q.z()});
+    p.shared.push_back(-1);
+  }
+  for (const auto& f : soup.faces) {
+    std::vector<OpenMesh::VertexHandle> corners;
+    for (const int32_t v : f) corners.emplace_back(v);
+    p.mesh.add_face(corners);
+  }
+  return p;
+}
+
+// follow_distance: a tip of the reference 0.15 above the top face's centre (a fin or a tip the
+// quads cut off) pulls the mesh vertex there onto itself; with 0 nothing moves.
+TEST(Assembly, FollowsTheFarPointsOfTheReference) {
+  const PolygonSoup mesh = subdivided_cube(4);
+  PolygonSoup reference = mesh;
+  size_t tip = 0;
+  for (size_t v = 0; v < reference.points.size(); ++v)
+    if ((reference.points[v] - Vector3d(0.5, 0.5, 1)).norm() < 1e-12) tip = v;
+  reference.points[tip].z() += 0.15;
+  for (const double follow : {0.0, 0.1}) {
+    assembly::Options o;
+    o.follow_distance = follow;
+    const auto r = assembly::run({}, {piece_of(mesh)}, reference, o);
+    ASSERT_TRUE(r.report.distance);
+    EXPECT_EQ(r.report.genus, 0);
+    EXPECT_EQ(r.report.inverted_faces, 0);
+    EXPECT_EQ(r.report.self_intersections, 0);
+    if (follow == 0) {
+      EXPECT_EQ(r.stats.followed_points, 0);
+      EXPECT_NEAR(r.report.distance->hausdorff, 0.15, 1e-9);
+    } else {
+      EXPECT_EQ(r.stats.followed_points, 1);
+      EXPECT_LT(r.report.distance->hausdorff, 0.05) << "the mesh vertex is on the tip";
+      EXPECT_LT((r.mesh.points[tip] - reference.points[tip]).norm(), 1e-12);
+    }
+  }
 }
 
 }  // namespace

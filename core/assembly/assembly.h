@@ -27,11 +27,17 @@ struct Piece {
 
 struct Options {
   bool self_intersections = true;  // count intersecting face pairs in the report (CGAL)
+  // Where a vertex of the reference lies further than this (mm) from the merged mesh, the mesh
+  // vertex nearest to it (on the same side) moves onto it, if that brings the mesh nearer to the
+  // reference there without a corner below a scaled Jacobian of 0.2 or a new crossing (see
+  // assembly.cpp). 0: off.
+  double follow_distance = 0;
 };
 
 struct Stats {
   int64_t pieces = 0, vertices = 0, faces = 0, quads = 0, triangles = 0;
   int64_t shared_vertices = 0;  // output vertices that came from the segmented mesh
+  int64_t followed_points = 0;  // mesh vertices moved onto far points of the reference
   double seconds = 0;
 };
 

@@ -161,6 +161,14 @@ const std::map<std::string, Spec>& specs() {
         [](Params& p, const std::string& k, const std::string& v) {
           p.recombine_decimate_scale = parse_double(k, v, 1, 4);
         }}},
+      {"follow_distance",
+       {"0.7, [0, 10] × target_edge_length: where a vertex of the conditioned surface lies further "
+        "than this from the assembled mesh (a tip, a fin or a groove narrower than the quads), "
+        "the mesh vertex nearest to it moves onto it if that brings the mesh nearer there without "
+        "a poor corner or a crossing; 0: off",
+        [](Params& p, const std::string& k, const std::string& v) {
+          p.follow_distance = parse_double(k, v, 0, 10);
+        }}},
       {"anisotropy",
        {"3, [1, 10]: tube anisotropy s",
         [](Params& p, const std::string& k, const std::string& v) {
@@ -314,6 +322,7 @@ nlohmann::json to_json(const Params& p) {
       {"recombine_coarse_max_faces", p.recombine_coarse_max_faces},
       {"recombine_decimate", p.recombine_decimate},
       {"recombine_decimate_scale", p.recombine_decimate_scale},
+      {"follow_distance", p.follow_distance},
       {"anisotropy", p.anisotropy},
       {"tube_max_deviation", p.tube_max_deviation},
       {"rotation_optimisation", p.rotation_optimisation},

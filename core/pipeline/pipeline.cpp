@@ -1307,7 +1307,9 @@ nlohmann::json run_assembly(State& s, const StageContext& ctx, Artifact& artifac
   points.insert(points.end(), s.sample_points.begin(), s.sample_points.end());
   std::sort(s.pieces.begin(), s.pieces.end(),
             [](const auto& a, const auto& b) { return a.segment < b.segment; });
-  auto r = assembly::run(points, s.pieces, *s.conditioned_soup, {}, ctx);
+  assembly::Options options;
+  options.follow_distance = s.params.follow_distance * s.target_edge_length;
+  auto r = assembly::run(points, s.pieces, *s.conditioned_soup, options, ctx);
   s.final_report = r.report;
   s.mesh = std::make_shared<PolygonSoup>(std::move(r.mesh));
   artifact.kind = Artifact::Kind::kMesh;
