@@ -143,8 +143,9 @@ int64_t follow_far_points(PolygonSoup& out, const PolygonSoup& reference, double
       if (const double d = tree.distance(reference.points[i]); d > far)
         far_points.emplace_back(d, int32_t(i));
     if (far_points.empty()) break;
-    std::sort(far_points.begin(), far_points.end(),
-              [](const auto& a, const auto& b) { return a.first > b.first || (a.first == b.first && a.second < b.second); });
+    std::sort(far_points.begin(), far_points.end(), [](const auto& a, const auto& b) {
+      return a.first > b.first || (a.first == b.first && a.second < b.second);
+    });
     const PointGrid mesh_grid(out.points, far);
     std::vector<Vector3d> taken;  // this round's moves: no second one within two reaches
     std::vector<double> taken_reach;
@@ -186,7 +187,8 @@ int64_t follow_far_points(PolygonSoup& out, const PolygonSoup& reference, double
       nearby.push_back(i);
       const auto local = [&](const Vector3d& x) {
         double m = std::numeric_limits<double>::infinity();
-        for (const int32_t g : ring) m = std::min(m, distance_to_face(out, out.faces[size_t(g)], x));
+        for (const int32_t g : ring)
+          m = std::min(m, distance_to_face(out, out.faces[size_t(g)], x));
         return m;
       };
       std::vector<double> before(nearby.size()), outside(nearby.size());
@@ -194,14 +196,16 @@ int64_t follow_far_points(PolygonSoup& out, const PolygonSoup& reference, double
       for (size_t k = 0; k < nearby.size(); ++k) {
         const Vector3d& x = reference.points[size_t(nearby[k])];
         before[k] = tree.distance(x);
-        outside[k] = local(x) > before[k] + 1e-12 ? before[k] : std::numeric_limits<double>::infinity();
+        outside[k] =
+            local(x) > before[k] + 1e-12 ? before[k] : std::numeric_limits<double>::infinity();
         worst_before = std::max(worst_before, before[k]);
       }
       std::vector<Vector3d> normal_before;
       double to_before = 0;
       for (const int32_t f : faces_of[size_t(v)]) {
         normal_before.push_back(area_normal(out, out.faces[size_t(f)]));
-        to_before = std::max(to_before, ref_tree.distance(face_centroid(out, out.faces[size_t(f)])));
+        to_before =
+            std::max(to_before, ref_tree.distance(face_centroid(out, out.faces[size_t(f)])));
       }
       out.points[size_t(v)] = q;
       bool keep = true;
@@ -214,8 +218,8 @@ int64_t follow_far_points(PolygonSoup& out, const PolygonSoup& reference, double
       keep = keep && to_after <= std::max(to_before, far);
       double worst_after = 0;
       for (size_t k = 0; k < nearby.size() && keep; ++k)
-        worst_after = std::max(
-            worst_after, std::min(local(reference.points[size_t(nearby[k])]), outside[k]));
+        worst_after =
+            std::max(worst_after, std::min(local(reference.points[size_t(nearby[k])]), outside[k]));
       keep = keep && worst_after < worst_before - 1e-9;
       if (!keep) {
         out.points[size_t(v)] = old;
@@ -237,7 +241,8 @@ int64_t follow_far_points(PolygonSoup& out, const PolygonSoup& reference, double
       for (const auto& [a, b] : pairs) crossing[size_t(a)] = crossing[size_t(b)] = 1;
       for (size_t m = moved_vertex.size(); m-- > kept_before;) {
         bool involved = false;
-        for (const int32_t f : faces_of[size_t(moved_vertex[m])]) involved = involved || crossing[size_t(f)];
+        for (const int32_t f : faces_of[size_t(moved_vertex[m])])
+          involved = involved || crossing[size_t(f)];
         if (!involved) continue;
         out.points[size_t(moved_vertex[m])] = moved_from[m];
         moved_vertex.erase(moved_vertex.begin() + std::ptrdiff_t(m));
@@ -307,7 +312,8 @@ Result run(const std::vector<Eigen::Vector3d>& points, const std::vector<Piece>&
 
   if (options.follow_distance > 0 && !reference.faces.empty()) {
     context.progress(0.5, "following the reference's far points");
-    result.stats.followed_points = follow_far_points(out, reference, options.follow_distance, context);
+    result.stats.followed_points =
+        follow_far_points(out, reference, options.follow_distance, context);
   }
   context.progress(0.6, "checking");
   mesh::ReportOptions ro;

@@ -46,8 +46,8 @@ struct Params {
   bool recombine_decimate = true;              // ... first on their triangles coarsened by
                                                // checked collapses (quads of about h, not h/2)
   double recombine_decimate_scale = 1.6;       // ... to this edge length × h, [1, 4]
-  double follow_distance = 0.7;             // × h: the assembly pulls a mesh vertex onto each
-                                           // conditioned-surface vertex further than this, [0, 10]
+  double follow_distance = 0.7;                // × h: the assembly pulls a mesh vertex onto each
+                                 // conditioned-surface vertex further than this, [0, 10]
   double anisotropy = 3.0;                 // tube anisotropy s, 1..10
   double tube_max_deviation = 1.0;         // × target edge length: a tube farther than this from
                                            // its triangles (or than every junction mesh from its
