@@ -150,7 +150,7 @@ int64_t follow_far_points(PolygonSoup& out, const PolygonSoup& reference, double
     const PointGrid mesh_grid(out.points, far);
     std::vector<Vector3d> taken;  // this round's moves: no second one within two reaches
     std::vector<double> taken_reach;
-    size_t kept_before = moved_vertex.size();
+    const size_t kept_before = moved_vertex.size();
     for (const auto& [d, i] : far_points) {
       const Vector3d q = reference.points[size_t(i)];
       const Vector3d facing = ref_normal[size_t(i)];
@@ -231,8 +231,9 @@ int64_t follow_far_points(PolygonSoup& out, const PolygonSoup& reference, double
       moved_vertex.push_back(v);
       moved_from.push_back(old);
     }
-    // Moves whose faces cross another face go back, until none crosses.
-    for (int check = 0; check < 4 && moved_vertex.size() > kept_before; ++check) {
+    // Moves whose faces cross another face go back, until none crosses. Every pair found has a
+    // face of a move of this round, so each pass takes one back at least: this ends.
+    while (moved_vertex.size() > kept_before) {
       std::vector<char> focus(out.faces.size(), 0);
       for (size_t m = kept_before; m < moved_vertex.size(); ++m)
         for (const int32_t f : faces_of[size_t(moved_vertex[m])]) focus[size_t(f)] = 1;
