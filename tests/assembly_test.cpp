@@ -175,5 +175,22 @@ TEST(Assembly, FollowsTheFarPointsOfTheReference) {
   }
 }
 
+// A far point that would take the mesh through itself: a flat box's top-face centre, whose
+// reference dips below the box's bottom. The move passes every local test, but its faces cross
+// the bottom face: it is taken back.
+TEST(Assembly, DoesNotFollowAFarPointThroughTheMesh) {
+  PolygonSoup mesh = subdivided_cube(4);
+  for (auto& p : mesh.points) p.z() *= 0.1;
+  PolygonSoup reference = mesh;
+  for (auto& p : reference.points)
+    if ((p - Vector3d(0.5, 0.5, 0.1)).norm() < 1e-12) p.z() = -0.3;
+  assembly::Options o;
+  o.follow_distance = 0.1;
+  const auto r = assembly::run({}, {piece_of(mesh)}, reference, o);
+  EXPECT_EQ(r.stats.followed_points, 0);
+  EXPECT_EQ(r.report.self_intersections, 0);
+  EXPECT_EQ(r.mesh.points, mesh.points);
+}
+
 }  // namespace
 }  // namespace angiomesh
