@@ -2,6 +2,7 @@
 #include "angiomesh/assembly/assembly.h"
 
 #include "angiomesh/mesh/geometry.h"
+#include "angiomesh/mesh/point_grid.h"
 #include "angiomesh/mesh/triangle_tree.h"
 #include "angiomesh/util/error.h"
 
@@ -13,7 +14,6 @@
 #include <cmath>
 #include <limits>
 #include <string>
-#include <unordered_map>
 
 namespace angiomesh::assembly {
 namespace {
@@ -23,39 +23,20 @@ constexpr int kFollowRounds = 2;
 
 using Eigen::Vector3d;
 
-// Points by cell of a uniform grid (cells `cell` wide), for "the points near x".
-class PointGrid {
- public:
-  PointGrid(const std::vector<Vector3d>& points, double cell) : points_(points), cell_(cell) {
-    for (size_t i = 0; i < points.size(); ++i) cells_[key(points[i])].push_back(int32_t(i));
-  }
-  // Each point within `radius` of x.
-  template <class Visit>
-  void near(const Vector3d& x, double radius, Visit&& visit) const {
-    const int reach = int(std::ceil(radius / cell_));
-    const Eigen::Array3i c = (x.array() / cell_).floor().cast<int>();
-    for (int i = -reach; i <= reach; ++i)
-      for (int j = -reach; j <= reach; ++j)
-        for (int k = -reach; k <= reach; ++k) {
-          const auto it = cells_.find(hash(c.x() + i, c.y() + j, c.z() + k));
-          if (it == cells_.end()) continue;
-          for (const int32_t p : it->second)
-            if ((points_[size_t(p)] - x).squaredNorm() <= radius * radius) visit(p);
-        }
-  }
+// The points within `radius` of x, from a grid of their ids.
+template <class Visit>
+void points_near(const mesh::PointGrid& grid, const std::vector<Vector3d>& points,
+                 const Vector3d& x, double radius, Visit&& visit) {
+  grid.candidates(x, radius, [&](int32_t p) {
+    if ((points[size_t(p)] - x).squaredNorm() <= radius * radius) visit(p);
+  });
+}
 
- private:
-  static int64_t hash(int x, int y, int z) {
-    return (int64_t(x) * 73856093) ^ (int64_t(y) * 19349663) ^ (int64_t(z) * 83492791);
-  }
-  int64_t key(const Vector3d& p) const {
-    const Eigen::Array3i c = (p.array() / cell_).floor().cast<int>();
-    return hash(c.x(), c.y(), c.z());
-  }
-  const std::vector<Vector3d>& points_;
-  double cell_;
-  std::unordered_map<int64_t, std::vector<int32_t>> cells_;
-};
+mesh::PointGrid grid_of(const std::vector<Vector3d>& points, double cell) {
+  mesh::PointGrid grid(cell);
+  for (size_t i = 0; i < points.size(); ++i) grid.add(int32_t(i), points[i]);
+  return grid;
+}
 
 PolygonSoup fan_triangulated(const PolygonSoup& soup) {
   PolygonSoup t;
@@ -133,7 +114,7 @@ int64_t follow_far_points(PolygonSoup& out, const PolygonSoup& reference, double
     for (const int32_t v : f) ref_normal[size_t(v)] += n;
   }
   const mesh::TriangleTree ref_tree(fan_triangulated(reference));
-  const PointGrid ref_grid(reference.points, far);
+  const mesh::PointGrid ref_grid = grid_of(reference.points, far);
   std::vector<Vector3d> moved_from;  // per move kept: (vertex, old position)
   std::vector<int32_t> moved_vertex;
   for (int round = 0; round < kFollowRounds; ++round) {
@@ -147,7 +128,7 @@ int64_t follow_far_points(PolygonSoup& out, const PolygonSoup& reference, double
     std::sort(far_points.begin(), far_points.end(), [](const auto& a, const auto& b) {
       return a.first > b.first || (a.first == b.first && a.second < b.second);
     });
-    const PointGrid mesh_grid(out.points, far);
+    const mesh::PointGrid mesh_grid = grid_of(out.points, far);
     std::vector<Vector3d> taken;  // this round's moves: no second one within two reaches
     std::vector<double> taken_reach;
     const size_t kept_before = moved_vertex.size();
@@ -156,7 +137,7 @@ int64_t follow_far_points(PolygonSoup& out, const PolygonSoup& reference, double
       const Vector3d facing = ref_normal[size_t(i)];
       int32_t v = -1;
       double best = std::numeric_limits<double>::infinity();
-      mesh_grid.near(q, 2 * d, [&](int32_t w) {
+      points_near(mesh_grid, out.points, q, 2 * d, [&](int32_t w) {
         Vector3d n = Vector3d::Zero();
         for (const int32_t f : faces_of[size_t(w)]) n += area_normal(out, out.faces[size_t(f)]);
         const double dist = (out.points[size_t(w)] - q).squaredNorm();
@@ -184,7 +165,8 @@ int64_t follow_far_points(PolygonSoup& out, const PolygonSoup& reference, double
       std::sort(ring.begin(), ring.end());
       ring.erase(std::unique(ring.begin(), ring.end()), ring.end());
       std::vector<int32_t> nearby;
-      ref_grid.near(old, reach, [&](int32_t r) { nearby.push_back(r); });
+      points_near(ref_grid, reference.points, old, reach,
+                  [&](int32_t r) { nearby.push_back(r); });
       nearby.push_back(i);
       const auto local = [&](const Vector3d& x) {
         double m = std::numeric_limits<double>::infinity();

@@ -2,6 +2,7 @@
 // (core/segmentation/segmentation.h).
 #include "angiomesh/segmentation/segmentation.h"
 
+#include "angiomesh/mesh/point_grid.h"
 #include "angiomesh/util/error.h"
 
 #include <nlohmann/json.hpp>
@@ -27,39 +28,25 @@ using OpenMesh::VertexHandle;
 
 Eigen::Vector3d to_eigen(const TriMesh::Point& p) { return {p[0], p[1], p[2]}; }
 
-// Vertex ids bucketed in a uniform grid, for ball queries; split vertices are added as they appear.
+// The mesh's vertex ids in a mesh::PointGrid, for ball queries; split vertices are added as they
+// appear.
 class VertexGrid {
  public:
-  VertexGrid(const TriMesh& mesh, double cell) : cell_(cell) {
+  VertexGrid(const TriMesh& mesh, double cell) : grid_(cell) {
     for (auto v : mesh.vertices()) add(v.idx(), to_eigen(mesh.point(v)));
   }
-  void add(int32_t v, const Eigen::Vector3d& p) { cells_[key(cell_of(p))].push_back(v); }
+  void add(int32_t v, const Eigen::Vector3d& p) { grid_.add(v, p); }
   std::vector<int32_t> ball(const TriMesh& mesh, const Eigen::Vector3d& c, double r) const {
     std::vector<int32_t> out;
-    const Eigen::Vector3i lo = cell_of(c - Eigen::Vector3d::Constant(r));
-    const Eigen::Vector3i hi = cell_of(c + Eigen::Vector3d::Constant(r));
-    for (int z = lo.z(); z <= hi.z(); ++z)
-      for (int y = lo.y(); y <= hi.y(); ++y)
-        for (int x = lo.x(); x <= hi.x(); ++x) {
-          const auto it = cells_.find(key({x, y, z}));
-          if (it == cells_.end()) continue;
-          for (int32_t v : it->second)
-            if ((to_eigen(mesh.point(VertexHandle(v))) - c).squaredNorm() <= r * r) out.push_back(v);
-        }
+    grid_.candidates(c, r, [&](int32_t v) {
+      if ((to_eigen(mesh.point(VertexHandle(v))) - c).squaredNorm() <= r * r) out.push_back(v);
+    });
     std::sort(out.begin(), out.end());
     return out;
   }
 
  private:
-  Eigen::Vector3i cell_of(const Eigen::Vector3d& p) const {
-    return (p / cell_).array().floor().cast<int>();
-  }
-  static uint64_t key(const Eigen::Vector3i& c) {
-    auto part = [](int x) { return uint64_t(uint32_t(x + (1 << 20)) & 0x1fffff); };
-    return part(c.x()) | (part(c.y()) << 21) | (part(c.z()) << 42);
-  }
-  double cell_;
-  std::unordered_map<uint64_t, std::vector<int32_t>> cells_;
+  mesh::PointGrid grid_;
 };
 
 struct Plane {
