@@ -1515,6 +1515,7 @@ TEST(Recombine, TheExactSplitOfUnpairedTrianglesHasNoFlatCorner) {
       o.coarse_max_faces = 0;
       o.decimate_large = decimate;
       o.max_pair_deviation = 0;  // no pairs
+      o.rescue_pair_deviation = 0;
       const auto r = junctions::recombine_junction(m, loops, o);
       ASSERT_EQ(r.failure, "") << name;
       EXPECT_GT(r.stats.split_min_scaled_jacobian, 1e-3) << name;
@@ -1696,6 +1697,12 @@ TEST(Recombine, ABoundedDecimationKeepsAThinFinger) {
   o.coarse_max_faces = 0;           // the decimation on the patch's own triangles (the nidus's)
   o.decimate_large = true;
   o.decimate_scale = 2;
+  // The pairing of session 15 (before the rescue, the 90° fold and the exchanges): with today's,
+  // this finger's unbounded decimation already stays within max_hausdorff, and the retry is
+  // what is tested here.
+  o.regular_pairs = false;
+  o.rescue_pair_deviation = 45;
+  o.max_pair_fold = 60;
   const auto r = junctions::recombine_junction(m, loops, o);
   ASSERT_EQ(r.failure, "");
   EXPECT_TRUE(r.stats.collapses);
@@ -1815,6 +1822,44 @@ TEST(Recombine, SmoothingStraightensTheCorners) {
   EXPECT_LT(a, b - 2);
 }
 
+// The exchanges of pairs after the greedy pass (RecombineOptions::regular_pairs) leave fewer
+// irregular vertices in the split, on the tree's junctions decimated like AVM's nidus, and the
+// rescue paths with the 90° fold leave fewer triangles unpaired: fewer quads (an unpaired
+// triangle gives three, a pair four for two).
+TEST(Recombine, ExchangedAndRescuedPairsMakeFewerIrregularVerticesAndQuads) {
+  int64_t irregular_greedy = 0, irregular_exchanged = 0, quads_strict = 0, quads_rescued = 0;
+  for (const auto& m : tree_patches().junctions) {
+    const auto loops = junctions::boundary_loops(m);
+    junctions::RecombineOptions o;
+    o.target_edge_length = mean_edge_length(m);
+    o.coarse_max_faces = 0;
+    o.decimate_large = true;
+    o.decimate_scale = 2;
+    const auto run = [&](bool regular, double rescue, double fold) {
+      auto oo = o;
+      oo.regular_pairs = regular;
+      oo.rescue_pair_deviation = rescue;
+      oo.max_pair_fold = fold;
+      auto r = junctions::recombine_junction(m, loops, oo);
+      EXPECT_EQ(r.failure, "");
+      return r.stats;
+    };
+    const auto greedy = run(false, 55, 90), exchanged = run(true, 55, 90);
+    const auto rescued = greedy, strict = run(false, 45, 60);
+    irregular_greedy += greedy.irregular_vertices;
+    irregular_exchanged += exchanged.irregular_vertices;
+    quads_strict += strict.quads;
+    quads_rescued += rescued.quads;
+  }
+  std::printf(
+      "[ junctions ] tree junctions decimated at 2h: %lld irregular vertices greedy, %lld "
+      "exchanged; %lld quads, %lld with the rescue and the 90° fold\n",
+      (long long)irregular_greedy, (long long)irregular_exchanged, (long long)quads_strict,
+      (long long)quads_rescued);
+  EXPECT_LT(double(irregular_exchanged), 0.95 * double(irregular_greedy));
+  EXPECT_LT(quads_rescued, quads_strict);
+}
+
 TEST(Recombine, RejectsBadInput) {
   const TriMesh m = hemisphere(6);
   const auto loops = junctions::boundary_loops(m);
@@ -1833,6 +1878,12 @@ TEST(Recombine, RejectsBadInput) {
     bad.decimate_reach = reach;
     EXPECT_THROW(junctions::recombine_junction(m, loops, bad), InvalidInput) << "decimate_reach";
   }
+  bad = o;
+  bad.rescue_pair_deviation = 91;
+  EXPECT_THROW(junctions::recombine_junction(m, loops, bad), InvalidInput) << "rescue";
+  bad = o;
+  bad.max_pair_fold = -1;
+  EXPECT_THROW(junctions::recombine_junction(m, loops, bad), InvalidInput) << "fold";
   bad = o;
   bad.smoothing_iterations = -1;
   EXPECT_THROW(junctions::recombine_junction(m, loops, bad), InvalidInput) << "smoothing";

@@ -8,11 +8,13 @@
 //            --max-faces N  skips larger patches (10000, the pipeline's junction_max_faces)
 //            --detail    prints the singularities and folded uv triangles of each patch
 //            --recombine  meshes by the quad fallback instead (recombine.h) and prints its quads'
-//                        angle deviation and irregular vertices; --coarse X, --smooth N and
-//                        --pair D, --valence W set its coarse_scale, smoothing_iterations,
-//                        max_pair_deviation, valence_weight; --coarse-max N its
-//                        coarse_max_faces (50000), --decimate its decimate_large and
-//                        --decimate-scale X its decimate_scale (1.6)
+//                        angle deviation and irregular vertices; --coarse X, --smooth N,
+//                        --pair D, --rescue D, --fold D and --valence W set its coarse_scale,
+//                        smoothing_iterations, max_pair_deviation, rescue_pair_deviation,
+//                        max_pair_fold and valence_weight; --coarse-max N its
+//                        coarse_max_faces (50000), --decimate its decimate_large,
+//                        --decimate-scale X its decimate_scale (2) and --greedy-pairs turns
+//                        its regular_pairs off
 //            --write DIR  writes each result mesh as DIR/quads-<first segment>.ply
 //            -v          debug log (the recombination's steps and times)
 //
@@ -258,13 +260,21 @@ int main(int argc, char** argv) {
       recombine->decimate_large = true;
       args.erase(d);
     }
+    if (const auto d = std::find(args.begin(), args.end(), "--greedy-pairs"); d != args.end()) {
+      recombine->regular_pairs = false;
+      args.erase(d);
+    }
   }
-  for (const char* option :
-       {"--coarse", "--smooth", "--pair", "--valence", "--coarse-max", "--decimate-scale"})
+  for (const char* option : {"--coarse", "--smooth", "--pair", "--rescue", "--fold", "--valence",
+                             "--coarse-max", "--decimate-scale"})
     for (size_t i = 0; i + 1 < args.size(); ++i)
       if (args[i] == option && recombine) {
         if (args[i] == "--coarse") recombine->coarse_scale = std::stod(args[i + 1]);
         else if (args[i] == "--pair") recombine->max_pair_deviation = std::stod(args[i + 1]);
+        else if (args[i] == "--rescue")
+          recombine->rescue_pair_deviation = std::stod(args[i + 1]);
+        else if (args[i] == "--fold")
+          recombine->max_pair_fold = std::stod(args[i + 1]);
         else if (args[i] == "--valence") recombine->valence_weight = std::stod(args[i + 1]);
         else if (args[i] == "--coarse-max") recombine->coarse_max_faces = std::stoll(args[i + 1]);
         else if (args[i] == "--decimate-scale")

@@ -102,6 +102,13 @@ void check_options(const RecombineOptions& o) {
     throw InvalidInput("junctions", "remeshing_iterations " +
                                         std::to_string(o.remeshing_iterations) +
                                         " is outside [1, 20]");
+  if (!(o.rescue_pair_deviation >= 0 && o.rescue_pair_deviation <= 90))
+    throw InvalidInput("junctions", "rescue_pair_deviation " +
+                                        std::to_string(o.rescue_pair_deviation) +
+                                        " is outside [0, 90] degrees");
+  if (!(o.max_pair_fold >= 0 && o.max_pair_fold <= 180))
+    throw InvalidInput("junctions", "max_pair_fold " + std::to_string(o.max_pair_fold) +
+                                        " is outside [0, 180] degrees");
   if (!(o.max_pair_deviation >= 0 && o.max_pair_deviation <= 90))
     throw InvalidInput("junctions", "max_pair_deviation " + std::to_string(o.max_pair_deviation) +
                                         " is outside [0, 90] degrees");
@@ -909,25 +916,30 @@ class Recombiner {
       uint32_t edge;
     };
     std::vector<Candidate> candidates;
+    const double cos_max_fold = std::cos(options_.max_pair_fold * std::numbers::pi / 180);
+    const double rescue = std::max(options_.rescue_pair_deviation, options_.max_pair_deviation);
     for (auto e : coarse_.edges()) {
       if (coarse_.is_border(e)) continue;
       const auto h = coarse_.halfedge(e), o = coarse_.opposite(h);
       const Vector3d& n0 = face_normal_[coarse_.face(h).idx()];
       const Vector3d& n1 = face_normal_[coarse_.face(o).idx()];
-      if (n0.dot(n1) < std::cos(kMaxFold) * n0.norm() * n1.norm()) continue;
+      if (n0.dot(n1) < cos_max_fold * n0.norm() * n1.norm()) continue;
       const auto corners = quad_corners(h);
       const std::array<Vector3d, 4> p{point(coarse_.source(corners[0])),
                                       point(coarse_.source(corners[1])),
                                       point(coarse_.source(corners[2])),
                                       point(coarse_.source(corners[3]))};
       const double deviation = quad_deviation(p, n0 + n1);
-      if (deviation <= options_.max_pair_deviation) candidates.push_back({deviation, uint32_t(e.idx())});
+      if (deviation <= rescue) candidates.push_back({deviation, uint32_t(e.idx())});
     }
+    pair_deviation_.assign(coarse_.number_of_edges(), 0);
+    for (const auto& c : candidates) pair_deviation_[c.edge] = c.deviation;
     std::sort(candidates.begin(), candidates.end(), [](const Candidate& a, const Candidate& b) {
       return a.deviation != b.deviation ? a.deviation < b.deviation : a.edge < b.edge;
     });
     admissible_.assign(coarse_.number_of_edges(), 0);
-    for (const auto& c : candidates) admissible_[c.edge] = 1;
+    for (const auto& c : candidates)
+      admissible_[c.edge] = c.deviation <= options_.max_pair_deviation;
     mate_.assign(coarse_.number_of_faces(), -1);
     // Greedy by cost = deviation / max_pair_deviation + valence_weight × (the change in the two
     // diagonal ends' distance from the regular valence, 4 inside and 3 on the boundary: each
@@ -948,7 +960,8 @@ class Recombiner {
     };
     using Entry = std::pair<double, uint32_t>;  // (cost, candidate index): smallest first
     std::priority_queue<Entry, std::vector<Entry>, std::greater<>> queue;
-    for (size_t i = 0; i < candidates.size(); ++i) queue.emplace(cost(candidates[i]), uint32_t(i));
+    for (size_t i = 0; i < candidates.size(); ++i)
+      if (admissible_[candidates[i].edge]) queue.emplace(cost(candidates[i]), uint32_t(i));
     while (!queue.empty()) {
       const auto [was, i] = queue.top();
       queue.pop();
@@ -976,6 +989,21 @@ class Recombiner {
         stamp_[f.idx()] = search_;
         augment(f, kAugmentDepth);
       }
+    // Triangles still unpaired look for paths again with pairs up to rescue_pair_deviation.
+    // (AVM's nidus decimated at 2h: 4,265 of its 7,942 unpaired triangles had no pair within 45°;
+    // with the rescue at 55°, 2,962 are left and the corners come out nearer 90°, 9.83° → 9.57°,
+    // since an unpaired triangle's three quads are the worst.)
+    if (rescue > options_.max_pair_deviation) {
+      for (const auto& c : candidates) admissible_[c.edge] = 1;
+      for (auto f : coarse_.faces())
+        if (mate_[f.idx()] < 0) {
+          ++search_;
+          stamp_[f.idx()] = search_;
+          augment(f, kAugmentDepth);
+        }
+    }
+    const auto augmented_left = std::count(mate_.begin(), mate_.end(), -1);
+    const int64_t regularised = options_.regular_pairs ? regularise_pairs() : 0;
     diagonal_.assign(coarse_.number_of_edges(), 0);
     for (auto f : coarse_.faces()) {
       if (mate_[f.idx()] < 0) {
@@ -988,10 +1016,157 @@ class Recombiner {
       diagonal_[e.idx()] = 1;
       elements_.push_back(quad_corners(coarse_.halfedge(e)));
     }
-    spdlog::debug("junctions: recombination at {:.3g} mm: {} coarse triangles, {} admissible "
-                  "pairs, {} unpaired after the greedy pass, {} after alternating paths",
-                  length_, coarse_.number_of_faces(), candidates.size(), greedy_left,
-                  std::count(mate_.begin(), mate_.end(), -1));
+    spdlog::debug(
+        "junctions: recombination at {:.3g} mm: {} coarse triangles, {} admissible "
+        "pairs, {} unpaired after the greedy pass, {} after alternating paths, {} "
+        "after {} regularising exchanges",
+        length_, coarse_.number_of_faces(), candidates.size(), greedy_left, augmented_left,
+        std::count(mate_.begin(), mate_.end(), -1), regularised);
+  }
+
+  // The split gives an interior coarse vertex the valence of its coarse edges that are not a
+  // pair's diagonal, and an unpaired triangle's centre valence 3. The greedy pass and the paths
+  // choose pairs one at a time and leave many coarse vertices irregular (AVM's nidus decimated
+  // at 2h: 24k irregular vertices among 132k). Here pairs are exchanged along alternating cycles
+  // (the pairs of a closed chain of triangles re-paired with their other neighbours) and along
+  // alternating paths that move an unpaired triangle or pair two, of up to kRegularDepth pairs,
+  // wherever that lowers
+  //   Σ over interior coarse vertices (valence after the split − 4)² + kUnpairedCost per unpaired
+  //   triangle + kDeviationCost × Σ over pairs deviation / max_pair_deviation,
+  // the best exchange per starting triangle, in face order, until a round finds none (at most
+  // kRegularRounds): deterministic. Every pair made is admissible, so the quads' bounds hold as
+  // before. Returns the number of exchanges made.
+  int64_t regularise_pairs() {
+    const size_t nv = coarse_.number_of_vertices();
+    interior_.assign(nv, 0);
+    diagonal_ends_.assign(nv, 0);
+    for (auto v : coarse_.vertices())
+      interior_[v.idx()] = !coarse_.is_border(v, false) && loop_of_[v.idx()] < 0;
+    for (auto f : coarse_.faces()) {
+      if (mate_[f.idx()] < 0) continue;
+      const auto h = coarse_.halfedge(Coarse::Edge_index(uint32_t(mate_[f.idx()])));
+      if (coarse_.face(h) != f) continue;  // each pair once
+      ++diagonal_ends_[coarse_.source(h).idx()];
+      ++diagonal_ends_[coarse_.target(h).idx()];
+    }
+    int64_t exchanges = 0;
+    for (int round = 0; round < kRegularRounds; ++round) {
+      int64_t made = 0;
+      for (auto f : coarse_.faces()) {
+        best_gain_ = 1e-9;
+        best_removed_.clear();
+        best_added_.clear();
+        removed_.clear();
+        added_.clear();
+        ++search_;
+        stamp_[f.idx()] = search_;
+        if (mate_[f.idx()] < 0) {
+          extend(f, Coarse::Face_index(), kRegularDepth);
+        } else {
+          const auto e = uint32_t(mate_[f.idx()]);
+          const auto g = other_face(e, f);
+          stamp_[g.idx()] = search_;
+          removed_.push_back(e);
+          extend(g, f, kRegularDepth - 1);
+        }
+        if (best_removed_.empty() && best_added_.empty()) continue;
+        apply_exchange();
+        ++made;
+      }
+      exchanges += made;
+      if (made == 0) break;
+    }
+    return exchanges;
+  }
+
+  Coarse::Face_index other_face(uint32_t e, Coarse::Face_index f) const {
+    const auto h = coarse_.halfedge(Coarse::Edge_index(e));
+    return coarse_.face(h) == f ? coarse_.face(coarse_.opposite(h)) : coarse_.face(h);
+  }
+
+  // The free triangle x of the exchange being built looks for a partner. `anchor` is the
+  // triangle the exchange began by unpairing (null when it began at an unpaired triangle).
+  void extend(Coarse::Face_index x, Coarse::Face_index anchor, int depth) {
+    const bool from_unpaired = anchor == Coarse::Face_index();
+    for (auto h : CGAL::halfedges_around_face(coarse_.halfedge(x), coarse_)) {
+      const auto e = uint32_t(coarse_.edge(h).idx());
+      if (!admissible_[e]) continue;
+      const auto y = coarse_.face(coarse_.opposite(h));
+      added_.push_back(e);
+      if (y == anchor) {
+        consider(0);  // the cycle closes
+      } else if (stamp_[y.idx()] != search_) {
+        if (mate_[y.idx()] < 0) {
+          // y was unpaired: a path between two unpaired triangles, or the anchor stays unpaired
+          consider(from_unpaired ? -2 : 0);
+        } else if (depth > 0) {
+          const auto d = uint32_t(mate_[y.idx()]);
+          const auto z = other_face(d, y);
+          if (stamp_[z.idx()] != search_) {
+            stamp_[y.idx()] = stamp_[z.idx()] = search_;
+            removed_.push_back(d);
+            if (from_unpaired) consider(0);  // z is left unpaired instead
+            extend(z, anchor, depth - 1);
+            removed_.pop_back();
+            stamp_[y.idx()] = stamp_[z.idx()] = 0;
+          }
+        }
+      }
+      added_.pop_back();
+    }
+  }
+
+  // Keeps the exchange removed_ → added_ if it lowers the energy more than the best so far;
+  // `unpaired`: the change in unpaired triangles it makes.
+  void consider(int unpaired) {
+    changed_.clear();
+    const auto change = [&](uint32_t e, int32_t by) {
+      const auto h = coarse_.halfedge(Coarse::Edge_index(e));
+      for (const auto v : {coarse_.source(h), coarse_.target(h)}) {
+        if (!interior_[v.idx()]) continue;
+        auto it = std::find_if(changed_.begin(), changed_.end(),
+                               [&](const auto& c) { return c.first == v.idx(); });
+        if (it == changed_.end())
+          changed_.emplace_back(v.idx(), by);
+        else
+          it->second += by;
+      }
+    };
+    const double scale = kDeviationCost / std::max(options_.max_pair_deviation, 1e-9);
+    double gain = -kUnpairedCost * unpaired;
+    for (const auto e : removed_) {
+      change(e, -1);
+      gain += scale * pair_deviation_[e];
+    }
+    for (const auto e : added_) {
+      change(e, 1);
+      gain -= scale * pair_deviation_[e];
+    }
+    for (const auto& [v, by] : changed_) {
+      const int32_t before =
+          int32_t(coarse_.degree(Coarse::Vertex_index(v))) - diagonal_ends_[v] - 4;
+      gain += double(before * before) - double((before - by) * (before - by));
+    }
+    if (gain > best_gain_) {
+      best_gain_ = gain;
+      best_removed_ = removed_;
+      best_added_ = added_;
+    }
+  }
+
+  void apply_exchange() {
+    for (const auto e : best_removed_) {
+      const auto h = coarse_.halfedge(Coarse::Edge_index(e));
+      mate_[coarse_.face(h).idx()] = mate_[coarse_.face(coarse_.opposite(h)).idx()] = -1;
+      --diagonal_ends_[coarse_.source(h).idx()];
+      --diagonal_ends_[coarse_.target(h).idx()];
+    }
+    for (const auto e : best_added_) {
+      const auto h = coarse_.halfedge(Coarse::Edge_index(e));
+      mate_[coarse_.face(h).idx()] = mate_[coarse_.face(coarse_.opposite(h)).idx()] = int32_t(e);
+      ++diagonal_ends_[coarse_.source(h).idx()];
+      ++diagonal_ends_[coarse_.target(h).idx()];
+    }
   }
 
   // From triangle x (just paired or unpaired), an alternating path to an unpaired triangle
@@ -1756,7 +1931,10 @@ class Recombiner {
   static constexpr double kMinRepairJacobian = 0.05;  // the repair floor on the own triangles
   static constexpr double kCrossingStep = 0.05;
   static constexpr int kAugmentDepth = 8;          // pairs an alternating path may shift
-  static constexpr double kMaxFold = 60 * std::numbers::pi / 180;
+  static constexpr int kRegularDepth = 5;  // pairs an exchange may re-pair (regularise_pairs)
+  static constexpr int kRegularRounds = 10;
+  static constexpr double kUnpairedCost = 2;  // its centre's valence 3 and its 3 poorer quads
+  static constexpr double kDeviationCost = 0.5;
   static constexpr double kShortest = 0.8, kLongest = 4.0 / 3;  // × length_ (decimate)
   static constexpr double kMaxTurn = 30 * std::numbers::pi / 180;  // a collapse's (decimate)
   static constexpr double kFlatFold = 170 * std::numbers::pi / 180;  // normals this far apart
@@ -1787,6 +1965,13 @@ class Recombiner {
   std::vector<char> admissible_;               // per coarse edge: its two triangles may pair
   std::vector<int32_t> mate_;                  // per coarse face: the edge it is paired across
   std::vector<int32_t> valence_;               // per coarse vertex: edges left after the pairs
+  std::vector<double> pair_deviation_;         // per coarse edge: its pair's quad_deviation
+  std::vector<char> interior_;                 // per coarse vertex: on no interface
+  std::vector<int32_t> diagonal_ends_;         // per coarse vertex: pairs' diagonals at it
+  std::vector<uint32_t> removed_, added_;      // the exchange being built (pair edges)
+  std::vector<uint32_t> best_removed_, best_added_;
+  double best_gain_ = 0;
+  std::vector<std::pair<uint32_t, int32_t>> changed_;  // per exchange: diagonal ends by vertex
   std::vector<int64_t> stamp_;                 // per coarse face: the search that last saw it
   int64_t search_ = 0;
   std::vector<char> diagonal_;                 // per coarse edge: inside a pair's quad

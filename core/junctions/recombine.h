@@ -47,8 +47,18 @@ struct RecombineOptions {
   int remeshing_iterations = 3;   // of the coarse isotropic remeshing, [1, 20]
   double max_pair_deviation = 45;  // degrees: two triangles pair only if every corner of their
                                    // quad is within this of 90°, [0, 90]
+  // Triangles the greedy pass and its paths leave unpaired search for paths again with pairs up
+  // to this, >= max_pair_deviation to have any effect, [0, 90].
+  double rescue_pair_deviation = 55;
+  // Two triangles pair only if their normals are less than this apart, [0, 180]. (60° before
+  // session 16: on AVM's nidus decimated at 2h, 90° pairs 1,300 more triangles across the
+  // thinnest vessels, whose coarse triangles fold by more: corners 10.21° → 9.83°.)
+  double max_pair_fold = 90;
   double valence_weight = 0.5;    // how much the pairing prefers regular coarse valences over
                                   // square quads (see pair_triangles), [0, 10]
+  // Pairs are exchanged after the greedy pass so that the split has fewer irregular vertices
+  // (see regularise_pairs in recombine.cpp); off: the greedy pass and its paths alone.
+  bool regular_pairs = true;
   int smoothing_iterations = 20;  // square-fitting steps after the split (twice as many on the
                                   // patch's own triangles), [0, 100]
   double max_hausdorff = 1.5;     // a coarse attempt whose quads are further than this × h from
