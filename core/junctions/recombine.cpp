@@ -930,7 +930,8 @@ class Recombiner {
                                       point(coarse_.source(corners[2])),
                                       point(coarse_.source(corners[3]))};
       const double deviation = quad_deviation(p, n0 + n1);
-      if (deviation <= rescue) candidates.push_back({deviation, uint32_t(e.idx())});
+      if (deviation <= rescue && (!exact_split() || exact_split_convex(h, (n0 + n1).normalized())))
+        candidates.push_back({deviation, uint32_t(e.idx())});
     }
     pair_deviation_.assign(coarse_.number_of_edges(), 0);
     for (const auto& c : candidates) pair_deviation_[c.edge] = c.deviation;
@@ -1196,6 +1197,58 @@ class Recombiner {
       mate_[z.idx()] = old;
     }
     return false;
+  }
+
+  // Whether the exact split (split()) of the pair across h's edge keeps every corner's scaled
+  // Jacobian above kSplitFloor, against n and against each face's own normal: its quads sit at
+  // the split's positions until smoothing moves them, and the crossing repair sends quads back
+  // there, so a pair whose split has a concave quad could leave it so. (AVM's nidus decimated at
+  // 2h: a pair along an interface, the stretch over the interface edge a quad with a corner
+  // Jacobian of −0.24, failed the whole attempt.) Mirrors split()'s rim: corners and the
+  // midpoints of the non-interface edges, each stretch between two midpoints a quad, an odd one
+  // a quad and a triangle, whichever way round has the better quads.
+  bool exact_split_convex(Halfedge h, const Vector3d& n) const {
+    std::vector<Vector3d> rim;
+    std::vector<char> mid;
+    size_t start = 0;
+    for (auto c : quad_corners(h)) {
+      rim.push_back(point(coarse_.source(c)));
+      mid.push_back(0);
+      if (!coarse_.is_border(coarse_.opposite(c))) {
+        if (start == 0) start = rim.size();
+        rim.push_back(0.5 * (point(coarse_.source(c)) + point(coarse_.target(c))));
+        mid.push_back(1);
+      }
+    }
+    if (start == 0) return false;
+    std::rotate(rim.begin(), rim.begin() + std::ptrdiff_t(start), rim.end());
+    std::rotate(mid.begin(), mid.begin() + std::ptrdiff_t(start), mid.end());
+    rim.push_back(rim.front());
+    mid.push_back(1);
+    const auto corners = quad_corners(h);
+    const Vector3d centre =
+        0.5 * (point(coarse_.source(corners[0])) + point(coarse_.source(corners[2])));
+    const auto quad = [&](size_t i) {  // (rim[i + 1], rim[i + 2], centre, rim[i])
+      const std::array<Vector3d, 4> q{rim[i + 1], rim[i + 2], centre, rim[i]};
+      const Vector3d own = (q[2] - q[0]).cross(q[3] - q[1]);
+      return own.norm() > 0 ? std::min(corner_jacobian(q, n), corner_jacobian(q, own.normalized()))
+                            : -1.0;
+    };
+    double worst = 1;
+    for (size_t from = 0; from + 1 < rim.size();) {
+      size_t to = from + 1;
+      while (!mid[to]) ++to;
+      const auto stretch = [&](size_t first, size_t last) {  // the quads from first to last
+        double w = 1;
+        for (size_t i = first; i + 2 <= last; i += 2) w = std::min(w, quad(i));
+        return w;
+      };
+      worst = std::min(worst, (to - from) % 2 == 1
+                                  ? std::max(stretch(from + 1, to), stretch(from, to - 1))
+                                  : stretch(from, to));
+      from = to;
+    }
+    return worst > kSplitFloor;
   }
 
   // The four halfedges around the quad of the two triangles of h's edge, counter-clockwise: with
@@ -1869,7 +1922,14 @@ class Recombiner {
         s.min_scaled_jacobian = std::min(s.min_scaled_jacobian, j);
         ++s.quads;
       }
-      s.inverted_faces += !(j > 0);
+      if (!(j > 0)) {
+        ++s.inverted_faces;
+        const auto p = m.point(*m.cfv_begin(f));
+        spdlog::debug(
+            "junctions: recombination at {:.3g} mm: face {} ({} corners, at {:.2f} {:.2f} "
+            "{:.2f}) has a corner scaled Jacobian of {:.3f}",
+            length_, f.idx(), m.valence(f), p[0], p[1], p[2], j);
+      }
     }
     s.faces = int64_t(m.n_faces());
     s.vertices = int64_t(m.n_vertices());
@@ -1931,6 +1991,7 @@ class Recombiner {
   static constexpr double kMinRepairJacobian = 0.05;  // the repair floor on the own triangles
   static constexpr double kCrossingStep = 0.05;
   static constexpr int kAugmentDepth = 8;          // pairs an alternating path may shift
+  static constexpr double kSplitFloor = 0.05;      // exact_split_convex
   static constexpr int kRegularDepth = 5;  // pairs an exchange may re-pair (regularise_pairs)
   static constexpr int kRegularRounds = 10;
   static constexpr double kUnpairedCost = 2;  // its centre's valence 3 and its 3 poorer quads
