@@ -149,6 +149,25 @@ TEST(PipelineOnAvm, JunctionsSentBackForATubeAreRecombined) {
   expect_quad_mesh_within_the_bounds(result, "AVM.nii.gz, close_notches=on");
 }
 
+// AVM.nii.gz's nidus (a 248k-triangle patch of vessels lying against each other, which MIQ
+// cannot mesh) is recombined at its first attempt, decimated to 2h: about 125k quads. Session
+// 16: a pair along one of its interfaces whose exact split had a concave quad (a corner Jacobian
+// of −0.24) failed that attempt, and the ¾-length attempt after it made 208k quads, the whole
+// mesh 263k faces instead of 176k. No pair is taken whose exact split is not convex now.
+TEST(PipelineOnAvm, TheNidusIsRecombinedDecimatedToTwiceTheEdgeLength) {
+  ANGIOMESH_REQUIRE_SHARED_DATA(data);
+  const auto result =
+      pipeline::run({data / "prism-avm-ctdsa/AVM.nii.gz", nullptr}, {}, {.until = "junctions"});
+  ASSERT_EQ(result.last_stage, "junctions");
+  const auto junctions = stage_stats(result, "junctions");
+  int64_t nidus = 0;
+  for (const auto& j : junctions["recombined_junctions"])
+    nidus = std::max(nidus, j["quads"].get<int64_t>());
+  std::printf("AVM.nii.gz: the nidus has %lld quads\n", (long long)nidus);
+  EXPECT_GT(nidus, 100000);
+  EXPECT_LT(nidus, 140000) << "the 2h attempt failed";
+}
+
 // AVM.nii.gz at 3 × the voxel size: the remeshing leaves folds that the repair collapses, and
 // a vertex kept by one fold's collapse was collapsed away by the next fold's; the re-test then
 // circulated around the removed vertex for ever (seen in session 12: no end after 12 minutes).

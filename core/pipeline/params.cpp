@@ -155,11 +155,25 @@ const std::map<std::string, Spec>& specs() {
           p.recombine_decimate = parse_bool(k, v);
         }}},
       {"recombine_decimate_scale",
-       {"1.6, [1, 4]: the edge length, × h, that recombine_decimate coarsens those patches to; "
-        "longer gives fewer, larger quads with corners further from 90° (AVM's nidus at 1.4 / "
-        "1.6 / 2: 187k / 143k / 97k quads at 8.9° / 9.2° / 10.3°)",
+       {"2, [1, 4]: the edge length, × h, that recombine_decimate coarsens those patches to; "
+        "longer gives fewer, larger quads with corners further from 90° (AVM's nidus at 1.6 / 2: "
+        "~165k / 125k quads; the whole mesh at 8.6° / 9.3°)",
         [](Params& p, const std::string& k, const std::string& v) {
           p.recombine_decimate_scale = parse_double(k, v, 1, 4);
+        }}},
+      {"recombine_coarse_scale",
+       {"3, [1, 4]: the edge length, × h, of the coarse triangles the recombination remeshes a "
+        "patch to before pairing them (the split halves it); shortened so that every interface "
+        "has at least 6 coarse edges",
+        [](Params& p, const std::string& k, const std::string& v) {
+          p.recombine_coarse_scale = parse_double(k, v, 1, 4);
+        }}},
+      {"recombine_pair_deviation",
+       {"45, [0, 90] degrees: the recombination pairs two coarse triangles into a quad only if "
+        "every corner of the quad is within this of 90° (the rest are split as triangles, with a "
+        "valence-3 centre)",
+        [](Params& p, const std::string& k, const std::string& v) {
+          p.recombine_pair_deviation = parse_double(k, v, 0, 90);
         }}},
       {"follow_distance",
        {"0.7, [0, 10] × target_edge_length: where a vertex of the conditioned surface lies further "
@@ -322,6 +336,8 @@ nlohmann::json to_json(const Params& p) {
       {"recombine_coarse_max_faces", p.recombine_coarse_max_faces},
       {"recombine_decimate", p.recombine_decimate},
       {"recombine_decimate_scale", p.recombine_decimate_scale},
+      {"recombine_coarse_scale", p.recombine_coarse_scale},
+      {"recombine_pair_deviation", p.recombine_pair_deviation},
       {"follow_distance", p.follow_distance},
       {"anisotropy", p.anisotropy},
       {"tube_max_deviation", p.tube_max_deviation},

@@ -45,7 +45,11 @@ struct Params {
                                                // triangles, without the coarse remeshing
   bool recombine_decimate = true;              // ... first on their triangles coarsened by
                                                // checked collapses (quads of about h, not h/2)
-  double recombine_decimate_scale = 1.6;       // ... to this edge length × h, [1, 4]
+  double recombine_decimate_scale = 2.0;       // ... to this edge length × h, [1, 4]
+  double recombine_coarse_scale = 3;           // × h: the coarse triangles' edge length of the
+                                               // recombination (its quads are half that), [1, 4]
+  double recombine_pair_deviation = 45;        // degrees: two coarse triangles pair into a
+                                               // quad only if its corners are this near 90°
   double follow_distance = 0.7;                // × h: the assembly pulls a mesh vertex onto each
                                  // conditioned-surface vertex further than this, [0, 10]
   double anisotropy = 3.0;                 // tube anisotropy s, 1..10

@@ -406,6 +406,8 @@ junctions::RecombineOptions recombine_options(const State& s) {
   o.coarse_max_faces = s.params.recombine_coarse_max_faces;
   o.decimate_large = s.params.recombine_decimate;
   o.decimate_scale = s.params.recombine_decimate_scale;
+  o.max_pair_deviation = s.params.recombine_pair_deviation;
+  o.coarse_scale = s.params.recombine_coarse_scale;
   return o;
 }
 
