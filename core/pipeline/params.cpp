@@ -176,7 +176,7 @@ const std::map<std::string, Spec>& specs() {
           p.recombine_pair_deviation = parse_double(k, v, 0, 90);
         }}},
       {"follow_distance",
-       {"0.7, [0, 10] × target_edge_length: where a vertex of the conditioned surface lies further "
+       {"0.5, [0, 10] × target_edge_length: where a vertex of the conditioned surface lies further "
         "than this from the assembled mesh (a tip, a fin or a groove narrower than the quads), "
         "the mesh vertex nearest to it moves onto it if that brings the mesh nearer there without "
         "a poor corner or a crossing; 0: off",

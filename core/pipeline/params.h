@@ -50,7 +50,7 @@ struct Params {
                                                // recombination (its quads are half that), [1, 4]
   double recombine_pair_deviation = 45;        // degrees: two coarse triangles pair into a
                                                // quad only if its corners are this near 90°
-  double follow_distance = 0.7;                // × h: the assembly pulls a mesh vertex onto each
+  double follow_distance = 0.5;                // × h: the assembly pulls a mesh vertex onto each
                                  // conditioned-surface vertex further than this, [0, 10]
   double anisotropy = 3.0;                 // tube anisotropy s, 1..10
   double tube_max_deviation = 1.0;         // × target edge length: a tube farther than this from
