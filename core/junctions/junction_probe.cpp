@@ -13,8 +13,8 @@
 //                        smoothing_iterations, max_pair_deviation, rescue_pair_deviation,
 //                        max_pair_fold and valence_weight; --coarse-max N its
 //                        coarse_max_faces (50000), --decimate its decimate_large,
-//                        --decimate-scale X its decimate_scale (2) and --greedy-pairs turns
-//                        its regular_pairs off
+//                        --decimate-scale X its decimate_scale (1.6; the pipeline's is 2),
+//                        --greedy-pairs turns its regular_pairs off
 //            --write DIR  writes each result mesh as DIR/quads-<first segment>.ply
 //            -v          debug log (the recombination's steps and times)
 //
