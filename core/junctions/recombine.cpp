@@ -984,24 +984,22 @@ class Recombiner {
     // pairs both by shifting the pairs along it; short paths only (kAugmentDepth pairs shifted),
     // searched depth-first in edge order.
     stamp_.assign(coarse_.number_of_faces(), 0);
-    for (auto f : coarse_.faces())
-      if (mate_[f.idx()] < 0) {
-        ++search_;
-        stamp_[f.idx()] = search_;
-        augment(f, kAugmentDepth);
-      }
-    // Triangles still unpaired look for paths again with pairs up to rescue_pair_deviation.
-    // (AVM's nidus decimated at 2h: 4,265 of its 7,942 unpaired triangles had no pair within 45°;
-    // with the rescue at 55°, 2,962 are left and the corners come out nearer 90°, 9.83° → 9.57°,
-    // since an unpaired triangle's three quads are the worst.)
-    if (rescue > options_.max_pair_deviation) {
-      for (const auto& c : candidates) admissible_[c.edge] = 1;
+    const auto augment_unpaired = [&] {
       for (auto f : coarse_.faces())
         if (mate_[f.idx()] < 0) {
           ++search_;
           stamp_[f.idx()] = search_;
           augment(f, kAugmentDepth);
         }
+    };
+    augment_unpaired();
+    // Triangles still unpaired look for paths again with pairs up to rescue_pair_deviation.
+    // (AVM's nidus decimated at 2h: 4,265 of its 7,942 unpaired triangles had no pair within 45°;
+    // with the rescue at 55°, 2,962 are left and the corners come out nearer 90°, 9.83° → 9.57°,
+    // since an unpaired triangle's three quads are the worst.)
+    if (rescue > options_.max_pair_deviation) {
+      for (const auto& c : candidates) admissible_[c.edge] = 1;
+      augment_unpaired();
     }
     const auto augmented_left = std::count(mate_.begin(), mate_.end(), -1);
     const int64_t regularised = options_.regular_pairs ? regularise_pairs() : 0;
