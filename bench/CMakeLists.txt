@@ -1,4 +1,14 @@
-add_executable(angiomesh-bench bench.cpp itk_fast_marching.cpp)
-target_link_libraries(angiomesh-bench PRIVATE angiomesh::core angiomesh::allocator CLI11::CLI11 ${ITK_LIBRARIES} ITKFastMarching)
-target_include_directories(angiomesh-bench SYSTEM PRIVATE ${ITK_INCLUDE_DIRS})
+# ITK's fast marching, the level set's baseline, compiled once for both programs below.
+add_library(angiomesh_itk_fast_marching STATIC itk_fast_marching.cpp)
+target_link_libraries(angiomesh_itk_fast_marching PUBLIC ${ITK_LIBRARIES} ITKFastMarching)
+target_include_directories(angiomesh_itk_fast_marching SYSTEM PRIVATE ${ITK_INCLUDE_DIRS})
+angiomesh_target(angiomesh_itk_fast_marching)
+
+add_executable(angiomesh-bench bench.cpp)
+target_link_libraries(angiomesh-bench PRIVATE angiomesh::core angiomesh::allocator CLI11::CLI11 angiomesh_itk_fast_marching)
 angiomesh_target(angiomesh-bench)
+
+# ITK's fast marching alone on glibc's allocator: no angiomesh::allocator here (see the file).
+add_executable(angiomesh-itk-baseline itk_baseline.cpp)
+target_link_libraries(angiomesh-itk-baseline PRIVATE angiomesh::core CLI11::CLI11 angiomesh_itk_fast_marching)
+angiomesh_target(angiomesh-itk-baseline)

@@ -20,6 +20,7 @@
 #include <chrono>
 #include <fstream>
 #include <iostream>
+#include <limits>
 
 namespace {
 
@@ -34,7 +35,7 @@ using namespace angiomesh;
 // levelset::Result::seconds (march and result arrays); ITK by its Update().
 nlohmann::json compare_with_itk(const Volume& normalized,
                                 const pipeline::StageReport& levelset_stage,
-                                const pipeline::Params& params, int repeat) {
+                                const pipeline::Params& params, int repeat, bool whole_volume) {
   const auto& ls = levelset_stage.stats;
   std::vector<std::array<int, 3>> seeds;
   std::vector<Eigen::Vector3i> our_seeds;
@@ -42,7 +43,10 @@ nlohmann::json compare_with_itk(const Volume& normalized,
     seeds.push_back({s[0].get<int>(), s[1].get<int>(), s[2].get<int>()});
     our_seeds.emplace_back(seeds.back()[0], seeds.back()[1], seeds.back()[2]);
   }
-  const double level = ls["level"].get<double>();
+  // Over the whole volume both marches run until no voxel is left to conquer (the region the
+  // issue's ITK figure was measured over); otherwise both stop at the pipeline's t.
+  const double level =
+      whole_volume ? double(std::numeric_limits<float>::max()) : ls["level"].get<double>();
   levelset::Options options;
   options.level = level;
   options.cost_min = params.cost_min;
@@ -68,7 +72,8 @@ nlohmann::json compare_with_itk(const Volume& normalized,
     return best;
   };
   const auto same_time = itk_best(0);
-  const auto same_count = itk_best(ours_conquered);
+  // Over the whole volume both conquer everything they can reach: the count is the same region.
+  const auto same_count = whole_volume ? same_time : itk_best(ours_conquered);
   auto rate = [](int64_t voxels, double seconds) {
     return seconds > 0 ? double(voxels) / seconds : 0.0;
   };
@@ -84,6 +89,7 @@ nlohmann::json compare_with_itk(const Volume& normalized,
   };
   const double stage_seconds = levelset_stage.seconds;
   return {{"level", level},
+          {"whole_volume", whole_volume},
           {"repeat", repeat},
           {"ours_seconds", ours_seconds},
           {"ours_conquered_voxels", ours_conquered},
@@ -140,7 +146,7 @@ nlohmann::json global_miq(const PolygonSoup& segmented, double h) {
 
 nlohmann::json run_case(const std::string& name, const std::filesystem::path& data, bool with_itk,
                         const std::string& until, const pipeline::Params& params, int repeat,
-                        bool with_global_miq) {
+                        bool with_global_miq, bool itk_whole_volume) {
   pipeline::Input input;
   if (name.rfind("phantom:", 0) == 0) {
     phantom::Options o;
@@ -217,7 +223,7 @@ nlohmann::json run_case(const std::string& name, const std::filesystem::path& da
     pipeline::run(input, params, first, volume_only);
     if (normalized)
       report["itk_fast_marching"] =
-          compare_with_itk(*normalized, result.stages.at(1), params, repeat);
+          compare_with_itk(*normalized, result.stages.at(1), params, repeat, itk_whole_volume);
   }
   return report;
 }
@@ -229,7 +235,7 @@ int main(int argc, char** argv) {
   CLI::App app{"angiomesh-bench: stage timings, memory and quality on one benchmark case"};
   std::string name = "phantom:paper-scale", out, until;
   std::string data = "../shared/data";
-  bool no_itk = false, global = false;
+  bool no_itk = false, global = false, whole_volume = false;
   int repeat = 3;
   app.add_option("--case", name, "phantom:NAME or a path relative to --data");
   app.add_option("--data", data, "The shared data folder");
@@ -238,6 +244,9 @@ int main(int argc, char** argv) {
   app.add_flag("--no-itk", no_itk, "Skip the ITK fast-marching baseline");
   app.add_flag("--global-miq", global,
                "Also run MIQ on the whole segmented surface (opened at one endpoint cap)");
+  app.add_flag("--itk-whole-volume", whole_volume,
+               "Compare with ITK over the whole volume (both march until nothing is left) instead "
+               "of stopping at the pipeline's level t");
   app.add_option("--repeat", repeat, "Runs per level-set timing against ITK (best is kept)")
       ->check(CLI::Range(1, 100));
   std::vector<std::string> sets;
@@ -251,7 +260,7 @@ int main(int argc, char** argv) {
       if (eq == std::string::npos) throw InvalidInput("bench", "--set expects key=value, got " + kv);
       pipeline::apply(params, kv.substr(0, eq), kv.substr(eq + 1));
     }
-    auto report = run_case(name, data, !no_itk, until, params, repeat, global);
+    auto report = run_case(name, data, !no_itk, until, params, repeat, global, whole_volume);
     report["set"] = sets;
     if (out.empty()) std::cout << report.dump(2) << "\n";
     else std::ofstream(out) << report.dump(2) << "\n";
