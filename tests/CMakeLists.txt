@@ -49,3 +49,21 @@ if(TARGET angiomesh-server)
   angiomesh_test(store_test LIBS angiomesh_server_lib)
   angiomesh_test(server_e2e_test LABELS e2e)
 endif()
+
+if(TARGET angiomesh-itk-baseline)
+  # The baseline program itself: both stopping criteria on a phantom, and its input errors.
+  set(baseline $<TARGET_FILE:angiomesh-itk-baseline> --case phantom:tree --repeat 1)
+  add_test(NAME bench.ItkBaselineStopsAtTheGivenLevel COMMAND ${baseline} --seed 20,20,20 --level 2)
+  set_tests_properties(bench.ItkBaselineStopsAtTheGivenLevel PROPERTIES LABELS cli
+    PASS_REGULAR_EXPRESSION "\"alive_voxels\": [1-9][0-9]+,")
+  add_test(NAME bench.ItkBaselineStopsAtTheGivenCount COMMAND ${baseline} --seed 20,20,20 --count 1000)
+  # ITK's count criterion stops one voxel short of its target.
+  set_tests_properties(bench.ItkBaselineStopsAtTheGivenCount PROPERTIES LABELS cli
+    PASS_REGULAR_EXPRESSION "\"alive_voxels\": 999,")
+  add_test(NAME bench.ItkBaselineRejectsASeedOutsideTheVolume COMMAND ${baseline} --seed 2000,20,20 --level 2)
+  set_tests_properties(bench.ItkBaselineRejectsASeedOutsideTheVolume PROPERTIES LABELS cli
+    PASS_REGULAR_EXPRESSION "a seed lies outside the volume")
+  add_test(NAME bench.ItkBaselineAsksForAStoppingCriterion COMMAND ${baseline} --seed 20,20,20)
+  set_tests_properties(bench.ItkBaselineAsksForAStoppingCriterion PROPERTIES LABELS cli
+    PASS_REGULAR_EXPRESSION "give --level > 0, --count > 0 or --whole-volume")
+endif()
