@@ -1,13 +1,13 @@
 // angiomesh-bench: runs the pipeline on a benchmark case and writes a JSON report per stage
 // (seconds, peak RSS, counts, quality), with ITK's topology-checked fast marching side by side.
 // Run one case per process so peak RSS belongs to that case (bench/run does that).
+#include "cases.h"
 #include "itk_fast_marching.h"
 
 #include "angiomesh/junctions/junction_mesher.h"
 #include "angiomesh/levelset/levelset.h"
 #include "angiomesh/mesh/io.h"
 #include "angiomesh/mesh/report.h"
-#include "angiomesh/phantom/phantom.h"
 #include "angiomesh/pipeline/pipeline.h"
 #include "angiomesh/util/allocator.h"
 #include "angiomesh/util/error.h"
@@ -147,17 +147,9 @@ nlohmann::json global_miq(const PolygonSoup& segmented, double h) {
 nlohmann::json run_case(const std::string& name, const std::filesystem::path& data, bool with_itk,
                         const std::string& until, const pipeline::Params& params, int repeat,
                         bool with_global_miq, bool itk_whole_volume) {
-  pipeline::Input input;
-  if (name.rfind("phantom:", 0) == 0) {
-    phantom::Options o;
-    o.preset = phantom::parse_preset(name.substr(8));
-    input.volume = std::make_shared<Volume>(phantom::generate(o).volume);
-    input.path = name;
-  } else {
-    input.path = data / name;
-    if (!std::filesystem::exists(input.path))
-      return {{"case", name}, {"skipped", "not found: " + input.path.string()}};
-  }
+  const pipeline::Input input = bench::case_input(name, data);
+  if (!input.volume && !std::filesystem::exists(input.path))
+    return {{"case", name}, {"skipped", "not found: " + input.path.string()}};
   // Only the artifacts the report needs after the run are kept, and the volume not at all (it
   // is normalised again for the ITK comparison): an artifact held here stays mapped while the
   // later stages run, so they fault in fresh pages for what they allocate instead of reusing
@@ -212,19 +204,10 @@ nlohmann::json run_case(const std::string& name, const std::filesystem::path& da
       if (st.name == "conditioning") h = st.stats["target_edge_length"].get<double>();
     report["global_miq"] = global_miq(*segmented, h);
   }
-  if (with_itk && result.stages.size() > 1) {
-    std::shared_ptr<const Volume> normalized;
-    pipeline::Callbacks volume_only;
-    volume_only.artifact = [&](const pipeline::Artifact& a) {
-      if (a.stage == "volume") normalized = a.volume;
-    };
-    pipeline::RunOptions first;
-    first.until = "volume";
-    pipeline::run(input, params, first, volume_only);
-    if (normalized)
-      report["itk_fast_marching"] =
-          compare_with_itk(*normalized, result.stages.at(1), params, repeat, itk_whole_volume);
-  }
+  if (with_itk && result.stages.size() > 1)
+    report["itk_fast_marching"] =
+        compare_with_itk(*bench::normalized_volume(input, params), result.stages.at(1), params,
+                         repeat, itk_whole_volume);
   return report;
 }
 

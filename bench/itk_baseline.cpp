@@ -5,10 +5,9 @@
 // since most of its time there goes to faulting in fresh memory. This program links neither, so
 // bench/run can report both baselines. The volume is normalised as the pipeline does it, and the
 // seeds, level and voxel count come from angiomesh-bench's report.
+#include "cases.h"
 #include "itk_fast_marching.h"
 
-#include "angiomesh/phantom/phantom.h"
-#include "angiomesh/pipeline/pipeline.h"
 #include "angiomesh/util/error.h"
 
 #include <CLI/CLI.hpp>
@@ -59,25 +58,8 @@ int main(int argc, char** argv) {
     if (whole) level = double(std::numeric_limits<float>::max());
     std::vector<std::array<int, 3>> seeds;
     for (const auto& s : seed_texts) seeds.push_back(parse_voxel(s));
-    pipeline::Input input;
-    if (name.rfind("phantom:", 0) == 0) {
-      phantom::Options o;
-      o.preset = phantom::parse_preset(name.substr(8));
-      input.volume = std::make_shared<Volume>(phantom::generate(o).volume);
-      input.path = name;
-    } else {
-      input.path = std::filesystem::path(data) / name;
-    }
-    std::shared_ptr<const Volume> normalized;
-    pipeline::Callbacks callbacks;
-    callbacks.artifact = [&](const pipeline::Artifact& a) {
-      if (a.stage == "volume") normalized = a.volume;
-    };
-    pipeline::RunOptions options;
-    options.until = "volume";
     const pipeline::Params params;
-    pipeline::run(input, params, options, callbacks);
-    if (!normalized) throw InvalidInput("itk-baseline", "the volume stage gave no volume");
+    const auto normalized = bench::normalized_volume(bench::case_input(name, data), params);
     for (const auto& s : seeds)
       if (!normalized->contains(s[0], s[1], s[2]))
         throw InvalidInput("itk-baseline", "a seed lies outside the volume");
